@@ -1,0 +1,128 @@
+"""A byte pipe to a serial arm on :func:`serial.serial_for_url`, with a deadline on every read.
+
+Any pyserial URL works: a device path (``/dev/ttyUSB0``, a pty such as ``/dev/pts/5``),
+``loop://`` (echo, for tests), ``socket://host:port`` (a serial-to-TCP bridge). Every failure of
+the link (port missing, unplugged, pty master closed, socket reset) becomes
+:class:`~motionctl.errors.ConnectionLost` naming the port; nothing here knows the protocol.
+"""
+
+from __future__ import annotations
+
+import time
+
+import serial
+
+from ..errors import ConnectionLost, RobotError
+
+__all__ = ["SerialTransport"]
+
+
+class SerialTransport:
+    """An open-on-demand serial link.
+
+    Parameters
+    ----------
+    url : str
+        Device path or pyserial URL.
+    baudrate : int
+        Line speed (115200 for the myCobot).
+    timeout : float
+        Default read deadline, s (a reply must start and end within it).
+    write_timeout : float, optional
+        Deadline for a write to drain into the OS, s (default: ``timeout``).
+    """
+
+    def __init__(self, url: str, baudrate: int = 115200, timeout: float = 0.5,
+                 write_timeout: float | None = None):
+        if not url or not isinstance(url, str):
+            raise RobotError(f"serial port must be a device path or pyserial URL, got {url!r}")
+        if not timeout > 0:
+            raise RobotError(f"serial timeout must be > 0 s, got {timeout!r}")
+        self.url = url
+        self.baudrate = int(baudrate)
+        self.timeout = float(timeout)
+        self.write_timeout = float(timeout if write_timeout is None else write_timeout)
+        self._port = None
+
+    # -- link -----------------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self._port is not None and self._port.is_open
+
+    def open(self) -> None:
+        """Open the port (8N1, no flow control). Raises ``ConnectionLost`` naming the URL."""
+        if self.is_open:
+            return
+        try:
+            # Short per-call timeout: read() below loops to its own deadline, so a dead link
+            # is noticed at the deadline and not 0.5 s per byte later.
+            self._port = serial.serial_for_url(
+                self.url, baudrate=self.baudrate, bytesize=8, parity="N", stopbits=1,
+                timeout=0.01, write_timeout=self.write_timeout)
+        except (serial.SerialException, OSError, ValueError) as e:
+            self._port = None
+            raise ConnectionLost(f"cannot open serial port {self.url!r}: {e}") from None
+
+    def close(self) -> None:
+        """Close the port (idempotent, never raises)."""
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception:
+                pass
+
+    def _lost(self, what, e):
+        self.close()
+        return ConnectionLost(f"serial port {self.url!r} went away while {what}: {e}")
+
+    def _need_open(self, what):
+        if not self.is_open:
+            raise ConnectionLost(f"serial port {self.url!r} is not open ({what})")
+        return self._port
+
+    # -- bytes ----------------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        """Write all of ``data``. Raises ``ConnectionLost`` if the port fails or stalls."""
+        port = self._need_open("write")
+        try:
+            n = port.write(data)
+            port.flush()
+        except serial.SerialTimeoutException:
+            raise self._lost(f"writing {len(data)} bytes (write timed out after"
+                             f" {self.write_timeout:g} s)", "stalled") from None
+        except (serial.SerialException, OSError) as e:
+            raise self._lost(f"writing {len(data)} bytes", e) from None
+        if n is not None and n != len(data):
+            raise self._lost("writing", f"only {n} of {len(data)} bytes written")
+
+    def read(self, deadline: float) -> bytes:
+        """Whatever bytes arrive before ``deadline`` (``time.monotonic()`` value).
+
+        Returns as soon as at least one byte is there (with everything already buffered), or
+        ``b""`` at the deadline. Raises ``ConnectionLost`` if the port fails.
+        """
+        port = self._need_open("read")
+        while True:
+            try:
+                waiting = port.in_waiting
+                data = port.read(waiting or 1)
+            except (serial.SerialException, OSError) as e:
+                raise self._lost("reading", e) from None
+            if data:
+                return data
+            if time.monotonic() >= deadline:
+                return b""
+
+    def discard_input(self) -> int:
+        """Drop bytes already received (stale replies); return how many."""
+        port = self._need_open("discard input")
+        n = 0
+        try:
+            while True:
+                waiting = port.in_waiting
+                if not waiting:
+                    return n
+                n += len(port.read(waiting))
+        except (serial.SerialException, OSError) as e:
+            raise self._lost("discarding input", e) from None
