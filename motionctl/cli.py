@@ -1,0 +1,305 @@
+"""``motionctl``: plan, simulate, play and teach motion programs from the command line.
+
+::
+
+    motionctl plan PROGRAM [--fit-limits] [--no-insert]
+    motionctl simulate [PROGRAM] [--plot FILE.png] [--log FILE.npz] [--csv FILE.csv]
+    motionctl play PROGRAM --robot NAME [--host H] [--port P] [--option k=v ...] [--move-to-start]
+    motionctl teach --robot NAME --out PROGRAM.toml [--every S] [--demo --rate HZ]
+    motionctl inspect LOG.npz [--plot FILE.png]
+
+Every error motionctl raises on purpose (:class:`MotionError`) ends the command with one line
+``motionctl: error: ...`` on stderr and exit status 1; Ctrl-C ends it with status 130, after
+the arm was stopped and the log written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+
+from . import __version__
+from .errors import MotionError
+
+__all__ = ["main", "build_parser", "parse_options"]
+
+#: the robot config ``teach`` uses for a driver when ``--config`` is not given
+DEFAULT_CONFIG = {"ur": "ur5e", "mycobot": "mycobot280", "mock": "ur5e"}
+
+
+def default_program():
+    """The example the README's main job simulates: ``configs/programs/pick_and_place.toml``."""
+    from .config import configs_dir
+    return configs_dir() / "programs" / "pick_and_place.toml"
+
+
+def _value(text):
+    low = text.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_options(items) -> dict:
+    """``["fault=stall@10:0.02", "gain=500"]`` -> ``{"fault": "stall@10:0.02", "gain": 500}``.
+
+    Values that read as integers, floats or booleans are converted; the rest stay strings.
+    """
+    options = {}
+    for item in items or ():
+        key, eq, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not eq or not key:
+            raise MotionError(f"--option wants key=value, got {item!r}")
+        options[key] = _value(value.strip())
+    return options
+
+
+class ProgressBar:
+    """A one-line progress bar on a terminal stream: ``[#####.....]  50%  t = 1.00 / 2.00 s``."""
+
+    def __init__(self, duration, stream=None, width=30):
+        self.duration, self.width = duration, width
+        self.stream = sys.stderr if stream is None else stream
+
+    def __call__(self, fraction, t):
+        n = int(round(fraction * self.width))
+        self.stream.write(f"\r[{'#' * n}{'.' * (self.width - n)}] {fraction * 100:3.0f}%  "
+                          f"t = {t:.2f} / {self.duration:.2f} s")
+        self.stream.flush()
+
+    def close(self):
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+# -- subcommands --------------------------------------------------------------------------------
+def _plan(args, program_path):
+    from .planner import plan
+    from .program import load_program
+    program = load_program(program_path)
+    return plan(program, fit_limits=args.fit_limits, insert=not args.no_insert)
+
+
+def cmd_plan(args) -> int:
+    traj = _plan(args, args.program)
+    print(traj.report)
+    return 0
+
+
+def _report(args, result, loop):
+    if result is None:
+        return
+    if not args.quiet:
+        print(result)
+    for path in (args.log, getattr(args, "csv", None)):
+        if path and args.verbose:
+            print(f"log: {path}", file=sys.stderr)
+    if getattr(args, "plot", None) and result.log.n:
+        from .plot import plot_run
+        plot_run(result.log, args.plot, title=f"{loop.config.name}: {result.status}")
+        if not args.quiet:
+            print(f"plot: {args.plot}")
+
+
+def cmd_simulate(args) -> int:
+    from .clock import VirtualClock
+    from .drivers.mock import MockRobot
+    from .loop import ControlLoop
+
+    traj = _plan(args, args.program or default_program())
+    if args.verbose:
+        print(traj.report)
+    options = parse_options(args.option)
+    options.setdefault("pose", [float(v) for v in traj.start_pose()])
+    clock = VirtualClock()
+    loop = None
+    with MockRobot(traj.robot, clock=clock, **options) as robot:
+        loop = ControlLoop(traj, robot, clock, log_path=args.log, csv_path=args.csv,
+                           move_to_start=args.move_to_start, precheck=False)
+        try:
+            loop.run()
+        finally:
+            _report(args, loop.result, loop)
+    return 0
+
+
+def cmd_play(args) -> int:
+    from .clock import RealClock
+    from .drivers import open_driver
+    from .loop import ControlLoop
+
+    traj = _plan(args, args.program)
+    if args.verbose:
+        print(traj.report)
+    options = parse_options(args.option)
+    if args.host is not None:
+        options["host"] = args.host
+    if args.port is not None:
+        options["port"] = args.port
+    if args.robot == "mock":
+        # The mock has no place of its own: it stands at the program's start unless told otherwise.
+        options.setdefault("pose", [float(v) for v in traj.start_pose()])
+    driver = open_driver(args.robot, traj.robot, **options)
+    bar = None if args.quiet else ProgressBar(traj.duration)
+    loop = None
+    try:
+        with driver as robot:
+            loop = ControlLoop(traj, robot, RealClock(), log_path=args.log, csv_path=args.csv,
+                               move_to_start=args.move_to_start, progress=bar)
+            loop.run()
+    finally:
+        if bar is not None:
+            bar.close()
+        if loop is not None:
+            _report(args, loop.result, loop)
+    return 0
+
+
+def cmd_teach(args) -> int:
+    from .config import load_robot
+    from .drivers import open_driver
+    from .teach import teach
+
+    config_name = args.config or DEFAULT_CONFIG.get(args.robot, args.robot)
+    config = load_robot(config_name)
+    options = parse_options(args.option)
+    if args.host is not None:
+        options["host"] = args.host
+    if args.port is not None:
+        options["port"] = args.port
+    if args.rate is not None and not args.demo:
+        raise MotionError("--rate goes with --demo (the recording rate of a demonstration)")
+    demo_rate = (args.rate or 10.0) if args.demo else None
+    with open_driver(args.robot, config, **options) as robot:
+        out = teach(robot, args.out, config_name, every=args.every, demo_rate=demo_rate)
+    if not args.quiet:
+        print(f"wrote {out if out is not None else args.out}")
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    from .log import RunLog
+    try:
+        log = RunLog.load(args.log_file)
+    except (OSError, KeyError, ValueError) as e:
+        raise MotionError(f"{args.log_file}: not a motionctl run log ({e})") from None
+    meta = log.meta
+    print(f"run: {meta.get('status', '?')}, {log.n} cycles, robot {meta.get('robot', '?')}, "
+          f"{meta.get('clock', '?')} clock" + (f"\n  stopped by: {meta['error']}" if meta.get("error") else ""))
+    print(log.timing())
+    print(log.tracking())
+    if args.plot:
+        from .plot import plot_run
+        plot_run(log, args.plot, title=str(args.log_file))
+    return 0
+
+
+# -- parser -------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="motionctl",
+        description="Teach-and-play motion control: taught key poses -> B-spline moving frame -> "
+                    "fixed-rate streaming to an arm (or a simulated one).")
+    p.add_argument("--version", action="version", version=f"motionctl {__version__}")
+    loud = p.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    loud.add_argument("-v", "--verbose", action="store_true",
+                      help="print more (the preflight report; a traceback with an error)")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def planning(sp):
+        sp.add_argument("--fit-limits", action="store_true",
+                        help="stretch user times that break a limit instead of refusing")
+        sp.add_argument("--no-insert", action="store_true",
+                        help="refuse key orientations too far apart instead of inserting key poses")
+
+    def logging(sp):
+        sp.add_argument("--log", metavar="FILE.npz", help="save the per-cycle log (.npz)")
+        sp.add_argument("--csv", metavar="FILE.csv", help="save the per-cycle log as CSV too")
+
+    def driver(sp, required=True):
+        sp.add_argument("--robot", required=required, metavar="NAME",
+                        help="driver: mock, ur or mycobot")
+        sp.add_argument("--host", help="controller address (network drivers)")
+        sp.add_argument("--port", help="port: TCP port or serial device")
+        sp.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="driver option (repeatable), e.g. fault=protective_stop@120 for the mock")
+
+    sp = sub.add_parser("plan", help="plan a program and print the preflight report")
+    sp.add_argument("program", metavar="PROGRAM", help="program file (.toml)")
+    planning(sp)
+    sp.set_defaults(func=cmd_plan)
+
+    sp = sub.add_parser("simulate", help="run a program offline on a virtual clock against the mock arm")
+    sp.add_argument("program", nargs="?", metavar="PROGRAM",
+                    help="program file (default: configs/programs/pick_and_place.toml)")
+    planning(sp)
+    logging(sp)
+    sp.add_argument("--plot", metavar="FILE.png",
+                    help="draw planned vs executed pose, tracking error and cycle timing")
+    sp.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="mock option (repeatable): pose=x,y,z,rx,ry,rz, lookahead_time=, gain=, "
+                         "fault=kind@cycle[:arg]")
+    sp.add_argument("--move-to-start", action="store_true",
+                    help="move the arm to the start pose first if it is not there")
+    sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("play", help="stream a program in real time to an arm")
+    sp.add_argument("program", metavar="PROGRAM", help="program file (.toml)")
+    driver(sp)
+    planning(sp)
+    logging(sp)
+    sp.add_argument("--move-to-start", action="store_true",
+                    help="move the arm to the start pose first (slowly) if it is not there")
+    sp.set_defaults(func=cmd_play)
+
+    sp = sub.add_parser("teach", help="record key poses (freedrive) or a demonstration into a program")
+    driver(sp)
+    sp.add_argument("--config", metavar="ROBOT",
+                    help="robot config the program names (default per driver: ur5e, mycobot280)")
+    sp.add_argument("--out", required=True, metavar="PROGRAM.toml", help="program file to write")
+    sp.add_argument("--every", type=float, metavar="S",
+                    help="record a key pose every S seconds instead of on Enter")
+    sp.add_argument("--demo", action="store_true", help="record a continuous demonstration")
+    sp.add_argument("--rate", type=float, metavar="HZ", help="demonstration recording rate (default 10)")
+    sp.set_defaults(func=cmd_teach)
+
+    sp = sub.add_parser("inspect", help="print the timing and tracking report of a saved run log")
+    sp.add_argument("log_file", metavar="LOG.npz")
+    sp.add_argument("--plot", metavar="FILE.png", help="draw the run")
+    sp.set_defaults(func=cmd_inspect)
+    return p
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split("\n")) or type(e).__name__
+
+
+def main(argv=None) -> int:
+    """Run the CLI; return the exit status (0 ok, 1 error, 2 usage, 130 interrupted)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MotionError as e:
+        if args.verbose:
+            traceback.print_exc()
+        print(f"motionctl: error: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        if args.verbose:
+            traceback.print_exc()
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        print(f"motionctl: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("\nmotionctl: interrupted (arm stopped)", file=sys.stderr)
+        return 130

@@ -1,0 +1,86 @@
+"""Clocks for the control loop: real time (sleep, then spin) and virtual time (no sleeping).
+
+Both expose the same four members, so the loop and the mock robot run unchanged on either:
+
+``now()``            current time, s (monotonic; the origin is arbitrary)
+``wait_until(t)``    return at time ``t`` (immediately if ``t`` is past)
+``sleep(d)``         let ``d`` seconds pass (a stalled reply, a blocking move)
+``virtual``          ``True`` when no real time passes (the offline simulation)
+"""
+
+from __future__ import annotations
+
+import time
+
+__all__ = ["RealClock", "VirtualClock"]
+
+
+class RealClock:
+    """Wall-clock time from :func:`time.perf_counter` (``CLOCK_MONOTONIC`` on Linux).
+
+    ``wait_until`` sleeps until ``spin`` seconds before the deadline, then busy-waits the rest:
+    ``time.sleep`` alone wakes 50-100 us late on an idle Linux box and milliseconds late on a
+    loaded one, which is more than the 0.3 ms period-error budget at 500 Hz.
+
+    Parameters
+    ----------
+    spin : float, optional
+        Busy-wait margin before each deadline, s (default 0.6 ms). Larger is steadier and
+        burns more CPU; 0 sleeps only.
+    """
+
+    virtual = False
+
+    def __init__(self, spin: float = 0.0006):
+        if not spin >= 0.0:
+            raise ValueError(f"spin must be >= 0 s, got {spin!r}")
+        self.spin = float(spin)
+        self.now = time.perf_counter
+
+    def wait_until(self, t: float) -> None:
+        """Return at (just after) time ``t``: sleep, then spin the last ``spin`` seconds."""
+        now = self.now
+        d = t - now() - self.spin
+        if d > 0.0:
+            time.sleep(d)
+        while now() < t:
+            pass
+
+    def sleep(self, d: float) -> None:
+        """Let ``d`` seconds of real time pass."""
+        if d > 0.0:
+            time.sleep(d)
+
+
+class VirtualClock:
+    """Simulated time that only moves when asked: the loop never sleeps on it.
+
+    ``wait_until(t)`` jumps to ``t``; ``sleep(d)`` (a robot's stalled reply, a blocking move)
+    advances by ``d``. Compute time does not advance it, so a run is reproducible to the bit.
+
+    Parameters
+    ----------
+    start : float, optional
+        Initial time, s.
+    """
+
+    virtual = True
+
+    def __init__(self, start: float = 0.0):
+        self.t = float(start)
+
+    def now(self) -> float:
+        """Current virtual time, s."""
+        return self.t
+
+    def wait_until(self, t: float) -> None:
+        """Jump to ``t`` unless it is already past."""
+        if t > self.t:
+            self.t = t
+
+    def sleep(self, d: float) -> None:
+        """Advance by ``d`` seconds (negative is ignored: time never runs backwards)."""
+        if d > 0.0:
+            self.t += d
+
+    advance = sleep

@@ -1,0 +1,476 @@
+"""An in-process mock arm: a servo model like a UR's, a command record, and injected faults.
+
+It is the offline default (``motionctl simulate``) and the test double of the control loop.
+
+Servo model
+-----------
+A UR's ``servoj`` / ``servoL`` smooths the stream of targets over ``lookahead_time`` and then
+tracks the smoothed target with a proportional ``gain``. The mock models that as two first-order
+lags in cascade, driven by the last target ``u`` held constant between commands (zero-order
+hold)::
+
+    y' = (u - y) / lookahead_time        # look-ahead smoothing
+    x' = gain * (y - x)                  # position tracking; x is the actual pose
+
+integrated exactly over each interval (no step-size error, so a stalled reply or a jitter in
+the period is simulated correctly). Following a ramp, the actual pose lags the command by
+``lookahead_time + 1 / gain`` seconds: 0.03 s and gain 300 give 33 ms, the 34 ms (17 cycles at
+2 ms) UR users measure. Position is filtered per coordinate; orientation by the same update on
+the unit quaternion (sign-aligned, renormalized), which equals the geodesic filter to first
+order in the per-cycle rotation.
+
+Faults
+------
+``fault="kind@N[:arg]"``, several separated by commas; ``N`` counts :meth:`servo` calls since
+the stream started, from 0, so ``N`` commands are accepted before the fault:
+
+``connection_lost@N``   call N raises :class:`ConnectionLost`; the link stays dead and the arm
+                        halts on its own (as a UR's watchdog would stop it)
+``protective_stop@N``   call N raises :class:`ProtectiveStop`; the arm halts and refuses motion
+                        until :meth:`unlock_protective_stop`
+``emergency_stop@N``    the same with :class:`EmergencyStop`
+``stall@N:S``           call N is accepted but its reply takes S seconds (default 0.05): real
+                        sleep on a real clock, S of virtual time on a virtual one
+``freeze@N``            from call N on the actual pose stops following (commands still accepted)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import ConnectionLost, EmergencyStop, ProtectiveStop, RobotError
+from .base import Robot
+
+__all__ = ["MockRobot", "parse_faults", "FAULT_KINDS"]
+
+FAULT_KINDS = ("connection_lost", "protective_stop", "emergency_stop", "stall", "freeze")
+
+_OPTIONS = ("pose", "lookahead_time", "gain", "fault", "clock", "guide", "rate_hz", "host", "port")
+
+
+# -- scalar rotation helpers (pure floats: the mock runs inside the control cycle) ---------------
+def _rv2q(rx, ry, rz):
+    """Rotation vector -> unit quaternion (w, x, y, z)."""
+    th = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if th < 1e-8:
+        return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    s = math.sin(0.5 * th) / th
+    return math.cos(0.5 * th), s * rx, s * ry, s * rz
+
+
+def _q2rv(w, x, y, z):
+    """Unit quaternion (w, x, y, z) -> rotation vector with angle in [0, pi]."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(n, w) / n
+    return k * x, k * y, k * z
+
+
+def _pose_tuple(pose, what="pose"):
+    try:
+        p = tuple(float(v) for v in (pose.split(",") if isinstance(pose, str) else pose))
+    except (TypeError, ValueError):
+        raise RobotError(f"mock: {what} must be 6 numbers [x, y, z, rx, ry, rz], got {pose!r}") from None
+    if len(p) != 6 or not all(math.isfinite(v) for v in p):
+        raise RobotError(f"mock: {what} must be 6 finite numbers [x, y, z, rx, ry, rz], got {pose!r}")
+    return p
+
+
+def parse_faults(spec) -> dict:
+    """Parse ``"kind@N[:arg],..."`` into ``{cycle: (kind, arg)}``.
+
+    Raises
+    ------
+    RobotError
+        Unknown kind, a cycle that is no non-negative integer, or a bad stall duration.
+    """
+    faults = {}
+    if spec is None or spec == "":
+        return faults
+    items = spec if isinstance(spec, (list, tuple)) else str(spec).split(",")
+    for item in items:
+        item = item.strip()
+        kind, at, rest = item.partition("@")
+        if kind not in FAULT_KINDS or not at:
+            raise RobotError(f"mock: bad fault {item!r}; use kind@cycle with kind one of {', '.join(FAULT_KINDS)}"
+                             " (stall@cycle:seconds)")
+        n, _, arg = rest.partition(":")
+        try:
+            cycle = int(n)
+            if cycle < 0:
+                raise ValueError
+        except ValueError:
+            raise RobotError(f"mock: fault {item!r}: cycle must be a non-negative integer") from None
+        value = None
+        if kind == "stall":
+            try:
+                value = float(arg) if arg else 0.05
+            except ValueError:
+                value = -1.0
+            if not (math.isfinite(value) and value >= 0.0):
+                raise RobotError(f"mock: fault {item!r}: stall duration must be a non-negative number of seconds")
+        elif arg:
+            raise RobotError(f"mock: fault {item!r} takes no argument")
+        if cycle in faults:
+            raise RobotError(f"mock: two faults at cycle {cycle}")
+        faults[cycle] = (kind, value)
+    return faults
+
+
+def _circle_guide(radius=0.05, period=8.0, twist=0.3):
+    """A hand that moves the TCP on a horizontal circle and twists it about z (for teaching)."""
+    w = 2.0 * math.pi / period
+
+    def guide(t, start):
+        x, y, z, rx, ry, rz = start
+        a = w * t
+        # Twist: compose the start rotation with a rotation about the base z axis.
+        qw, qx, qy, qz = _rv2q(rx, ry, rz)
+        h = 0.5 * twist * math.sin(a)
+        cw, sz = math.cos(h), math.sin(h)
+        q = (cw * qw - sz * qz, cw * qx - sz * qy, cw * qy + sz * qx, cw * qz + sz * qw)
+        return (x + radius * (math.cos(a) - 1.0), y + radius * math.sin(a), z) + _q2rv(*q)
+
+    return guide
+
+
+class MockRobot(Robot):
+    """A simulated arm with a UR-like servo lag (see the module docstring for the model).
+
+    Parameters
+    ----------
+    config : RobotConfig
+        Supplies ``rate_hz`` and ``servo.lookahead_time`` / ``servo.gain`` (defaults 0.1 s and
+        300 when the config has none, e.g. a serial arm's).
+    pose : sequence of 6 float or str, optional
+        Initial actual pose ``[x, y, z, rx, ry, rz]`` (a comma-separated string from the CLI).
+        Default: the workspace box centre, tool pointing down (``rx = pi``).
+    lookahead_time, gain : float, optional
+        Override the config's servo parameters.
+    fault : str, optional
+        Faults to inject, ``"kind@N[:arg],..."`` (module docstring).
+    clock : RealClock or VirtualClock, optional
+        Time source for the servo model, command timestamps, stalls and moves. The control loop
+        binds its own clock (:meth:`bind_clock`), so this matters only for direct use.
+    guide : callable or "circle", optional
+        In freedrive, the hand that moves the arm: ``guide(t, start_pose) -> pose`` with ``t``
+        the seconds since freedrive began. Without one, :meth:`hand_guide` moves it.
+    rate_hz : float, optional
+        Override the config's control rate.
+    host, port : optional
+        Accepted and ignored, so ``play --robot mock --host ...`` behaves like a real driver.
+
+    Attributes
+    ----------
+    servo_calls : int
+        Every :meth:`servo` call, including one that raised.
+    stop_calls : int
+        Every :meth:`stop` call, including one that raised.
+    moves : list of dict
+        Each :meth:`move_to`: target, speed, acceleration, duration.
+    """
+
+    capabilities = frozenset({"move", "freedrive"})
+
+    def __init__(self, config, **options):
+        unknown = sorted(set(options) - set(_OPTIONS))
+        if unknown:
+            raise RobotError(f"mock: unknown option(s) {', '.join(unknown)}; known: {', '.join(_OPTIONS)}")
+        self.config = config
+        servo = getattr(config, "servo", {}) or {}
+        self.rate_hz = float(options.get("rate_hz") or config.rate_hz)
+        self.lookahead_time = self.gain = None
+        self.set_servo_parameters(
+            lookahead_time=options.get("lookahead_time") or servo.get("lookahead_time", 0.1),
+            gain=options.get("gain") or servo.get("gain", 300.0))
+        self.faults = parse_faults(options.get("fault"))
+        guide = options.get("guide")
+        if guide == "circle":
+            guide = _circle_guide()
+        elif guide is not None and not callable(guide):
+            raise RobotError(f"mock: guide must be a callable or 'circle', got {guide!r}")
+        self._guide = guide
+        if options.get("pose") is not None:
+            pose = _pose_tuple(options["pose"])
+        else:
+            c = 0.5 * (np.asarray(config.workspace_min) + np.asarray(config.workspace_max))
+            pose = (float(c[0]), float(c[1]), float(c[2]), math.pi, 0.0, 0.0)
+        if options.get("clock") is None:
+            from ..clock import RealClock
+            self.clock = RealClock()
+        else:
+            self.clock = options["clock"]
+        self._set_rest(pose[:3], _rv2q(*pose[3:]))
+        self._t_last = self.clock.now()
+        self.connected = False
+        self.streaming = False
+        self.in_freedrive = False
+        self.state = "normal"          # normal | protective_stop | emergency_stop | connection_lost
+        self.frozen = False
+        self.servo_calls = 0
+        self.stop_calls = 0
+        self.moves = []
+        self._cycle = 0
+        self._cmd_t = []
+        self._cmd = []
+
+    # -- configuration ----------------------------------------------------------------------------
+    def set_servo_parameters(self, lookahead_time=None, gain=None) -> None:
+        """Change the servo model's ``lookahead_time`` (s) and ``gain`` (1/s); ``None`` keeps one.
+
+        The control loop calls this with a program's per-trajectory overrides.
+        """
+        la = self.lookahead_time if lookahead_time is None else float(lookahead_time)
+        g = self.gain if gain is None else float(gain)
+        if not (math.isfinite(la) and la > 0.0):
+            raise RobotError(f"mock: lookahead_time must be a positive number of seconds, got {lookahead_time!r}")
+        if not (math.isfinite(g) and g > 0.0):
+            raise RobotError(f"mock: gain must be a positive number, got {gain!r}")
+        self.lookahead_time, self.gain = la, g
+        self._dt_cached = None
+
+    @property
+    def lag(self) -> float:
+        """Steady-state lag behind a ramp, s: ``lookahead_time + 1 / gain``."""
+        return self.lookahead_time + 1.0 / self.gain
+
+    def bind_clock(self, clock) -> None:
+        """Use ``clock`` from now on (the control loop shares its clock with the mock)."""
+        self._advance(self.clock.now())
+        self.clock = clock
+        self._t_last = clock.now()
+
+    # -- servo model ------------------------------------------------------------------------------
+    def _set_rest(self, p, q):
+        # target u, smoothed target y, actual x: positions (3 floats) and quaternions (w, x, y, z)
+        self._u = list(p) + list(q)
+        self._y = list(p) + list(q)
+        self._x = list(p) + list(q)
+
+    def _coefficients(self, dt):
+        if dt != self._dt_cached:
+            a, g = 1.0 / self.lookahead_time, self.gain
+            e1, e2 = math.exp(-a * dt), math.exp(-g * dt)
+            c = g * dt * e2 if abs(g - a) < 1e-9 * g else g / (g - a) * (e1 - e2)
+            self._dt_cached, self._coef = dt, (e1, e2, c)
+        return self._coef
+
+    def _advance(self, now):
+        """Integrate the servo model from the last update to ``now`` with the target held."""
+        dt = now - self._t_last
+        if dt <= 0.0:
+            return
+        self._t_last = now
+        if self.frozen or self.state != "normal" or self.in_freedrive:
+            return
+        e1, e2, c = self._coefficients(dt)
+        u, y, x = self._u, self._y, self._x
+        uw, ux, uy, uz = u[3], u[4], u[5], u[6]
+        yw, yx, yy, yz = y[3], y[4], y[5], y[6]
+        xw, xx, xy, xz = x[3], x[4], x[5], x[6]
+        # Align the quaternions' hemispheres with the target's (q and -q are one rotation).
+        if uw * yw + ux * yx + uy * yy + uz * yz < 0.0:
+            yw, yx, yy, yz = -yw, -yx, -yy, -yz
+        if uw * xw + ux * xx + uy * xy + uz * xz < 0.0:
+            xw, xx, xy, xz = -xw, -xx, -xy, -xz
+        # Exact solution of the cascade over dt with u held: x first (it uses the old y).
+        u0, u1, u2 = u[0], u[1], u[2]
+        y0, y1, y2 = y[0], y[1], y[2]
+        x[0] = u0 + (x[0] - u0) * e2 + (y0 - u0) * c
+        x[1] = u1 + (x[1] - u1) * e2 + (y1 - u1) * c
+        x[2] = u2 + (x[2] - u2) * e2 + (y2 - u2) * c
+        y[0] = u0 + (y0 - u0) * e1
+        y[1] = u1 + (y1 - u1) * e1
+        y[2] = u2 + (y2 - u2) * e1
+        xw = uw + (xw - uw) * e2 + (yw - uw) * c
+        xx = ux + (xx - ux) * e2 + (yx - ux) * c
+        xy = uy + (xy - uy) * e2 + (yy - uy) * c
+        xz = uz + (xz - uz) * e2 + (yz - uz) * c
+        yw = uw + (yw - uw) * e1
+        yx = ux + (yx - ux) * e1
+        yy = uy + (yy - uy) * e1
+        yz = uz + (yz - uz) * e1
+        n = 1.0 / math.sqrt(yw * yw + yx * yx + yy * yy + yz * yz)
+        y[3], y[4], y[5], y[6] = yw * n, yx * n, yy * n, yz * n
+        n = 1.0 / math.sqrt(xw * xw + xx * xx + xy * xy + xz * xz)
+        x[3], x[4], x[5], x[6] = xw * n, xx * n, xy * n, xz * n
+
+    def _halt(self):
+        """Bring the arm to rest where it is (the mock has no deceleration phase)."""
+        x = self._x
+        self._set_rest(x[:3], x[3:])
+        self.streaming = False
+
+    def _check_link(self):
+        if self.state == "connection_lost":
+            raise ConnectionLost("mock: connection lost")
+        if not self.connected:
+            raise RobotError("mock: not connected (call connect() or use the robot as a context manager)")
+
+    def _check_state(self):
+        if self.state == "protective_stop":
+            raise ProtectiveStop("mock: the arm is in a protective stop")
+        if self.state == "emergency_stop":
+            raise EmergencyStop("mock: the arm is in an emergency stop")
+
+    # -- Robot interface --------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Connect (always succeeds unless the link was lost)."""
+        if self.state == "connection_lost":
+            raise ConnectionLost("mock: connection lost")
+        self.connected = True
+
+    def close(self) -> None:
+        """Disconnect (idempotent)."""
+        self.connected = False
+        self.streaming = False
+
+    def actual_pose(self) -> np.ndarray:
+        """The actual TCP pose ``[x, y, z, rx, ry, rz]`` now (rotation angle in [0, pi])."""
+        self._check_link()
+        now = self.clock.now()
+        if self.in_freedrive and self._guide is not None:
+            pose = _pose_tuple(self._guide(now - self._freedrive_t0, self._freedrive_start), "guide pose")
+            self._set_rest(pose[:3], _rv2q(*pose[3:]))
+            self._t_last = now
+            return np.array(pose)
+        self._advance(now)
+        x = self._x
+        rx, ry, rz = _q2rv(x[3], x[4], x[5], x[6])
+        return np.array((x[0], x[1], x[2], rx, ry, rz))
+
+    def start_streaming(self) -> None:
+        """Start a new stream: the fault schedule counts servo calls from here."""
+        self._check_link()
+        self._check_state()
+        if self.in_freedrive:
+            raise RobotError("mock: leave freedrive before streaming")
+        self._advance(self.clock.now())
+        self._cycle = 0
+        self.streaming = True
+
+    def servo(self, pose) -> None:
+        """Accept one target ``[x, y, z, rx, ry, rz]``, or raise the fault scheduled for this call."""
+        self.servo_calls += 1
+        if self.state != "normal" or not self.connected or self.in_freedrive:
+            self._check_link()
+            self._check_state()
+            raise RobotError("mock: cannot servo in freedrive")
+        now = self.clock.now()
+        self._advance(now)
+        k = self._cycle
+        fault = self.faults.get(k)
+        if fault is not None:
+            kind, arg = fault
+            if kind == "connection_lost":
+                self._halt()
+                self.state = "connection_lost"
+                raise ConnectionLost(f"mock: connection lost at cycle {k} (injected)")
+            if kind == "protective_stop":
+                self._halt()
+                self.state = "protective_stop"
+                raise ProtectiveStop(f"mock: protective stop at cycle {k} (injected)")
+            if kind == "emergency_stop":
+                self._halt()
+                self.state = "emergency_stop"
+                raise EmergencyStop(f"mock: emergency stop at cycle {k} (injected)")
+            if kind == "freeze":
+                self.frozen = True
+        px, py, pz, rx, ry, rz = pose
+        u = self._u
+        u[0], u[1], u[2] = px, py, pz
+        u[3], u[4], u[5], u[6] = _rv2q(rx, ry, rz)
+        self.streaming = True
+        self._cycle = k + 1
+        self._cmd_t.append(now)
+        self._cmd.append((px, py, pz, rx, ry, rz))
+        if fault is not None and fault[0] == "stall":
+            self.clock.sleep(fault[1])
+
+    def stop(self) -> None:
+        """Controlled stop: end the stream and hold the arm where it is."""
+        self.stop_calls += 1
+        self._check_link()
+        self._advance(self.clock.now())
+        self._halt()
+
+    def move_to(self, pose, speed: float, acceleration: float) -> None:
+        """Blocking linear move; takes the time of a trapezoidal speed profile on the clock.
+
+        The rotation gets the same profile scaled by the config's angular / linear limits;
+        the slower of the two sets the duration.
+        """
+        self._check_link()
+        self._check_state()
+        if self.in_freedrive:
+            raise RobotError("mock: leave freedrive before moving")
+        if not (speed > 0.0 and acceleration > 0.0):
+            raise RobotError(f"mock: move_to needs positive speed and acceleration, got {speed!r}, {acceleration!r}")
+        target = _pose_tuple(pose, "move_to pose")
+        self.stop()
+        x = self._x
+        dist = math.dist(x[:3], target[:3])
+        qt = _rv2q(*target[3:])
+        dot = abs(sum(a * b for a, b in zip(x[3:], qt)))
+        angle = 2.0 * math.acos(min(1.0, dot))
+        lim = self.config.limits
+        scale = lim.max_angular_speed / lim.max_speed if lim.max_speed else 1.0
+        scale_a = lim.max_angular_acceleration / lim.max_acceleration if lim.max_acceleration else 1.0
+
+        def trapezoid(d, v, a):
+            return 2.0 * math.sqrt(d / a) if d < v * v / a else d / v + v / a
+
+        duration = max(trapezoid(dist, speed, acceleration), trapezoid(angle, speed * scale, acceleration * scale_a))
+        self.clock.sleep(duration)
+        self._set_rest(target[:3], qt)
+        self._t_last = self.clock.now()
+        self.moves.append({"pose": target, "speed": float(speed), "acceleration": float(acceleration),
+                           "duration": duration})
+
+    def freedrive(self, enable: bool) -> None:
+        """Enter or leave hand guiding; the arm then goes where :meth:`hand_guide` (or ``guide``) puts it."""
+        self._check_link()
+        if enable:
+            self._check_state()
+            if self.streaming:
+                self.stop()
+            self._freedrive_t0 = self.clock.now()
+            x = self._x
+            self._freedrive_start = tuple(x[:3]) + _q2rv(*x[3:])
+            self.in_freedrive = True
+        else:
+            self.in_freedrive = False
+            self._t_last = self.clock.now()
+
+    # -- mock-only controls -----------------------------------------------------------------------
+    def hand_guide(self, pose) -> None:
+        """Move the arm by hand to ``pose`` (only in freedrive, as on the real arm)."""
+        if not self.in_freedrive:
+            raise RobotError("mock: the arm only moves by hand in freedrive")
+        p = _pose_tuple(pose)
+        self._set_rest(p[:3], _rv2q(*p[3:]))
+
+    def unlock_protective_stop(self) -> None:
+        """Clear a protective stop (an emergency stop or a lost link stays)."""
+        if self.state == "protective_stop":
+            self.state = "normal"
+
+    @property
+    def at_rest(self) -> bool:
+        """Whether the arm is stopped: no stream, and the servo model holds the actual pose."""
+        return not self.streaming and self._u == self._x == self._y
+
+    @property
+    def commands(self) -> np.ndarray:
+        """Every accepted servo target, shape (n, 6)."""
+        return np.array(self._cmd, dtype=float).reshape(-1, 6)
+
+    @property
+    def command_times(self) -> np.ndarray:
+        """The clock time at which each accepted target arrived, shape (n,)."""
+        return np.array(self._cmd_t, dtype=float)
