@@ -40,7 +40,7 @@ __all__ = [
     "Cmd", "HEADER", "FOOTER", "MAX_LEN", "POS_SCALE", "ANG_SCALE", "AXES",
     "MYCOBOT280_LIMITS", "ValueRangeError", "FrameError", "Frame", "Decoder",
     "frame", "coords_to_ints", "ints_to_coords",
-    "send_coords", "get_coords", "power_on", "power_off", "is_power_on", "release_all_servos",
+    "send_coords", "send_coords_ints", "get_coords", "power_on", "power_off", "is_power_on", "release_all_servos",
     "focus_all_servos", "pause", "resume", "stop", "is_paused", "is_moving", "is_in_position",
     "set_fresh_mode", "get_fresh_mode",
     "reply", "status_reply", "coords_reply",
@@ -211,7 +211,15 @@ def send_coords(coords, speed: int, mode: int | None = 1, limits=MYCOBOT280_LIMI
     ``mode`` 0 = joint-interpolated path, 1 = linear; ``None`` omits the byte (the vendor
     client's ``send_coords(coords, speed)``). Raises :class:`ValueRangeError` on bad values.
     """
-    data = _pose_bytes(coords_to_ints(coords, limits)) + bytes((_byte(speed, "speed", 1, 100),))
+    return send_coords_ints(coords_to_ints(coords, limits), speed, mode)
+
+
+def send_coords_ints(ints, speed: int, mode: int | None = 1) -> bytes:
+    """SEND_COORDS of six device integers (0.1 mm, 0.01 deg) already checked and rounded."""
+    ints = tuple(ints)
+    if len(ints) != 6 or not all(isinstance(n, int) and _INT16[0] <= n <= _INT16[1] for n in ints):
+        raise ValueRangeError(f"need 6 int16 device integers, got {ints!r}")
+    data = _pose_bytes(ints) + bytes((_byte(speed, "speed", 1, 100),))
     if mode is not None:
         data += bytes((_byte(mode, "mode", 0, 1),))
     return frame(Cmd.SEND_COORDS, data)

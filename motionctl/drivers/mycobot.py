@@ -1,0 +1,284 @@
+"""Driver for the Elephant Robotics myCobot 280 (serial): ``--robot mycobot280 --port PORT``.
+
+Three layers, each replaceable: :mod:`.mycobot_codec` (bytes, no I/O) beneath
+:mod:`.serial_transport` (pyserial, deadlines) beneath this :class:`MyCobotRobot` (the
+:class:`~motionctl.drivers.base.Robot` the control loop drives).
+
+Behaviour
+---------
+- Every command waits for its reply (same CMD) within ``timeout`` (the config's
+  ``serial.timeout``, 0.5 s); frames with another CMD (late replies) are skipped.
+- A motion command (SEND_COORDS) is NEVER resent: if its acknowledgement does not arrive in time,
+  :class:`~motionctl.errors.ConnectionLost` is raised and the stream ends (the arm may or may not
+  have the target; resending could make it move twice, the vendor client's quirk). Queries are
+  idempotent and are retried ``query_retries`` times (default 1).
+- :meth:`start_streaming` sets fresh mode (latest command wins); :meth:`servo` then sends one
+  SEND_COORDS per cycle at the config's speed byte and mode, converted from our pose (m, rotation
+  vector) to the arm's (mm, ``rx, ry, rz`` degrees: :mod:`motionctl.euler`, R = Rz Ry Rx), rounded
+  to 0.1 mm / 0.01 deg. It waits for the ack (a few ms at 115200 baud: 19 bytes out, 6 back), so
+  a lost ack is reported in the cycle it happens.
+- :meth:`stop` sends STOP. A port that fails or disappears raises ``ConnectionLost``.
+- Capabilities: ``"freedrive"`` = release all servos (the joints go limp; the vendor's "free
+  moving mode"), left again by focusing all servos (FOCUS_SERVO id 0) so the arm holds where the
+  hand left it; ``"move"`` = a blocking SEND_COORDS in queue mode, polled with GET_COORDS.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import ConnectionLost, RobotError
+from ..euler import coords_to_pose, pose_to_coords, rpy_to_matrix
+from ..so3 import angle_between
+from . import mycobot_codec as codec
+from .base import Robot
+from .mycobot_codec import Cmd
+from .serial_transport import SerialTransport
+
+__all__ = ["MyCobotRobot"]
+
+
+class MyCobotRobot(Robot):
+    """A myCobot 280 on a serial port.
+
+    Parameters
+    ----------
+    config : RobotConfig
+        The robot config (``configs/robots/mycobot280.toml``): ``rate_hz``, ``serial.baudrate``,
+        ``serial.timeout``, ``servo.speed`` (1-100), ``servo.mode`` (0 joint path, 1 linear).
+    port : str
+        Device path or pyserial URL (``/dev/ttyUSB0``, a pty, ``socket://host:port``).
+    timeout, baudrate, speed, mode : optional
+        Override the config's values.
+    power_on : bool
+        On connect, switch servo power on if the arm reports it off (default True).
+    query_retries : int
+        Extra attempts for idempotent queries after a timeout (default 1). Motion commands are
+        never retried.
+    limits : sequence of 6 (min, max) or None
+        Per-axis range in mm / deg checked before anything is sent (default: the 280's box).
+    """
+
+    capabilities = frozenset({"freedrive", "move"})
+
+    def __init__(self, config, port=None, *, timeout=None, baudrate=None, speed=None, mode=None,
+                 power_on=True, query_retries=1, limits=codec.MYCOBOT280_LIMITS, **options):
+        if options:
+            raise RobotError(f"mycobot driver: unknown option(s) {', '.join(sorted(options))}")
+        self.config = config
+        self.port = port
+        ser = dict(getattr(config, "serial", {}) or {})
+        servo = dict(getattr(config, "servo", {}) or {})
+        self.timeout = float(timeout if timeout is not None else ser.get("timeout", 0.5))
+        self.baudrate = int(baudrate if baudrate is not None else ser.get("baudrate", 115200))
+        self.speed = int(speed if speed is not None else servo.get("speed", 50))
+        self.mode = int(mode if mode is not None else servo.get("mode", 1))
+        if not 1 <= self.speed <= 100:
+            raise RobotError(f"mycobot speed must be 1..100, got {self.speed}")
+        if self.mode not in (0, 1):
+            raise RobotError(f"mycobot mode must be 0 (joint path) or 1 (linear), got {self.mode}")
+        if not self.timeout > 0:
+            raise RobotError(f"mycobot timeout must be > 0 s, got {self.timeout}")
+        self.rate_hz = float(config.rate_hz)
+        self.power_on_at_connect = bool(power_on)
+        self.query_retries = max(0, int(query_retries))
+        self.limits = limits
+        self._transport = None
+        self._decoder = codec.Decoder("reply")
+        self._streaming = False
+        self._last_coords = None      # last commanded coords (mm, deg): gimbal-lock reference
+        self._last_pose = None        # last pose of ours: rotation-vector continuity
+        self._last_ints = None        # last device integers sent: +-180 deg spelling
+        #: Counters: frames sent, replies received, bytes discarded as garbage.
+        self.stats = {"sent": 0, "motion_sent": 0, "replies": 0, "stale": 0}
+
+    # -- link -----------------------------------------------------------------------------------
+    def connect(self) -> None:
+        if self._transport is not None and self._transport.is_open:
+            return
+        if not self.port:
+            raise RobotError("the mycobot driver needs a serial port: --port PORT"
+                             " (e.g. /dev/ttyUSB0, or the path `python -m sim mycobot` prints)")
+        t = SerialTransport(self.port, self.baudrate, self.timeout)
+        t.open()
+        self._transport = t
+        self._decoder.reset()
+        try:
+            powered = self._query(codec.is_power_on(), Cmd.IS_POWER_ON)
+        except ConnectionLost as e:
+            self.close()
+            raise ConnectionLost(f"no myCobot answers on {self.port!r}: {e}") from None
+        if not powered and self.power_on_at_connect:
+            self._command(codec.power_on(), Cmd.POWER_ON)
+
+    def close(self) -> None:
+        t, self._transport = self._transport, None
+        self._streaming = False
+        if t is not None:
+            t.close()
+
+    # -- request / reply ------------------------------------------------------------------------
+    def _exchange(self, frame: bytes, cmd: Cmd):
+        """Send ``frame`` once, return the decoded value of the reply with CMD ``cmd``.
+
+        Raises ConnectionLost when the port fails or no such reply arrives within the timeout.
+        """
+        t = self._transport
+        if t is None:
+            raise ConnectionLost(f"mycobot on {self.port!r} is not connected")
+        # Replies that arrived after an earlier deadline must not answer this request.
+        if t.discard_input():
+            self.stats["stale"] += 1
+        self._decoder.reset()
+        t.write(frame)
+        self.stats["sent"] += 1
+        deadline = time.monotonic() + self.timeout
+        while True:
+            chunk = t.read(deadline)
+            if not chunk:
+                raise ConnectionLost(f"no reply to {cmd.name} from the myCobot on {self.port!r}"
+                                     f" within {self.timeout:g} s")
+            for f in self._decoder.feed(chunk):
+                if f.cmd == cmd:
+                    self.stats["replies"] += 1
+                    return f.value
+                self.stats["stale"] += 1
+
+    def _query(self, frame, cmd):
+        for attempt in range(self.query_retries + 1):
+            try:
+                return self._exchange(frame, cmd)
+            except ConnectionLost as e:
+                if self._transport is None or not self._transport.is_open or attempt == self.query_retries:
+                    raise
+                last = e
+        raise last  # pragma: no cover
+
+    def _command(self, frame, cmd):
+        """A command that changes the arm's state: sent exactly once, its ack awaited."""
+        return self._exchange(frame, cmd)
+
+    # -- conversions ----------------------------------------------------------------------------
+    def to_coords(self, pose) -> tuple:
+        """Our pose ``[m, rotation vector]`` as the arm's coords (mm, deg), not yet rounded."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+            raise codec.ValueRangeError(f"pose must be 6 finite numbers [x, y, z, rx, ry, rz], got {pose!r}")
+        return tuple(pose_to_coords(pose, self._last_coords).tolist())
+
+    def device_ints(self, pose) -> tuple:
+        """The six integers SEND_COORDS would carry for ``pose`` now (what the arm receives).
+
+        Rounded to 0.1 mm / 0.01 deg and range-checked (``ValueRangeError``). ``rx`` or ``rz`` of
+        exactly +-180 deg (one angle, two spellings) keeps the sign of the previous target, so a
+        tool-down stream does not flip between +180 and -180 on rounding noise.
+        """
+        return self._ints(self.to_coords(pose))
+
+    def _ints(self, coords):
+        ints = list(codec.coords_to_ints(coords, self.limits))
+        prev = self._last_ints
+        if prev is not None:
+            for i in (3, 5):
+                if abs(ints[i]) == 18000 and abs(ints[i] - prev[i]) > 18000:
+                    ints[i] = -ints[i]
+        return tuple(ints)
+
+    # -- state ----------------------------------------------------------------------------------
+    def actual_pose(self) -> np.ndarray:
+        """GET_COORDS as ``[x, y, z (m), rotation vector (rad)]``."""
+        coords = self._query(codec.get_coords(), Cmd.GET_COORDS)
+        pose = coords_to_pose(np.asarray(coords, dtype=float), self._last_pose)
+        return pose
+
+    def actual_coords(self) -> tuple:
+        """GET_COORDS in the arm's units (mm, deg)."""
+        return self._query(codec.get_coords(), Cmd.GET_COORDS)
+
+    def is_moving(self) -> bool:
+        return bool(self._query(codec.is_moving(), Cmd.IS_MOVING))
+
+    def is_powered(self) -> bool:
+        return bool(self._query(codec.is_power_on(), Cmd.IS_POWER_ON))
+
+    def is_paused(self) -> bool:
+        return bool(self._query(codec.is_paused(), Cmd.IS_PAUSED))
+
+    # -- motion ---------------------------------------------------------------------------------
+    def start_streaming(self) -> None:
+        """Fresh mode on: each SEND_COORDS replaces the previous target."""
+        self._command(codec.set_fresh_mode(1), Cmd.SET_FRESH_MODE)
+        self._streaming = True
+
+    def _send_pose(self, pose, speed):
+        coords = self.to_coords(pose)
+        ints = self._ints(coords)                                     # may raise: nothing sent
+        frame = codec.send_coords_ints(ints, speed, self.mode)
+        self.stats["motion_sent"] += 1
+        # the target counts as sent before the ack: it may be on its way even if the ack is lost
+        self._last_coords, self._last_ints = coords, ints
+        self._last_pose = np.asarray(pose, dtype=float)
+        self._command(frame, Cmd.SEND_COORDS)
+
+    def servo(self, pose) -> None:
+        """Send one cycle's target (fresh mode), wait for its ack; never resent."""
+        if not self._streaming:
+            self.start_streaming()
+        self._send_pose(pose, self.speed)
+
+    def stop(self) -> None:
+        """STOP: drop the target, the arm stays where it is."""
+        self._streaming = False
+        self._command(codec.stop(), Cmd.STOP)
+
+    def pause(self) -> None:
+        self._command(codec.pause(), Cmd.PAUSE)
+
+    def resume(self) -> None:
+        self._command(codec.resume(), Cmd.RESUME)
+
+    def move_to(self, pose, speed: float, acceleration: float, *, tolerance=(1.0, 1.0)) -> None:
+        """Blocking approach move: SEND_COORDS (linear), then poll until the arm is there.
+
+        ``speed`` (m/s) maps onto the speed byte as a fraction of the config's ``max_speed``;
+        ``acceleration`` is the arm's own (the protocol has no field for it). ``tolerance`` is
+        (mm, deg). Raises RobotError if the arm does not arrive within 3x the nominal time + 2 s.
+        """
+        if not speed > 0:
+            raise RobotError(f"move_to speed must be > 0 m/s, got {speed!r}")
+        vmax = self.config.limits.max_speed
+        byte = int(min(100, max(1, round(100.0 * speed / vmax))))
+        self._streaming = False
+        self._command(codec.set_fresh_mode(0), Cmd.SET_FRESH_MODE)
+        start = np.asarray(self.actual_coords(), dtype=float)
+        goal = np.asarray(self.to_coords(pose), dtype=float)
+        self._send_pose(pose, byte)
+        dist_m = float(np.linalg.norm(goal[:3] - start[:3])) / 1000.0
+        budget = 3.0 * dist_m / (vmax * byte / 100.0) + 2.0
+        end = time.monotonic() + budget
+        tol_mm, tol_deg = tolerance
+        while True:
+            now = np.asarray(self.actual_coords(), dtype=float)
+            d_mm = float(np.linalg.norm(now[:3] - goal[:3]))
+            d_deg = float(np.degrees(_angle(now[3:], goal[3:])))
+            if d_mm <= tol_mm and d_deg <= tol_deg:
+                return
+            if time.monotonic() > end:
+                raise RobotError(f"myCobot did not reach the approach pose within {budget:.1f} s"
+                                 f" ({d_mm:.1f} mm, {d_deg:.1f} deg away)")
+            time.sleep(0.05)
+
+    def freedrive(self, enable: bool) -> None:
+        """Release all servos (hand guiding) or lock them where they are."""
+        self._streaming = False
+        if enable:
+            self._command(codec.release_all_servos(), Cmd.RELEASE_ALL_SERVOS)
+        else:
+            self._command(codec.focus_all_servos(), Cmd.FOCUS_SERVO)
+
+
+def _angle(a_deg, b_deg):
+    """Geodesic angle (rad) between two orientations given as rx, ry, rz degrees."""
+    return angle_between(rpy_to_matrix(np.radians(a_deg)), rpy_to_matrix(np.radians(b_deg)))

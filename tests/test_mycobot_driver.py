@@ -1,0 +1,284 @@
+"""The myCobot driver: Euler convention, pose conversion, and streaming to the emulator."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from motionctl import so3
+from motionctl.config import load_robot
+from motionctl.drivers import open_driver
+from motionctl.drivers import mycobot_codec as codec
+from motionctl.drivers.mycobot import MyCobotRobot
+from motionctl.drivers.mycobot_codec import Cmd
+from motionctl.drivers.serial_transport import SerialTransport
+from motionctl.errors import ConnectionLost, RobotError
+from motionctl.euler import LOCK_TOL, coords_to_pose, matrix_to_rpy, pose_to_coords, rpy_to_matrix
+from sim.mycobot import MyCobotDevice
+
+CONFIG = load_robot("mycobot280")
+START = (120.0, -30.0, 120.0, 180.0, 0.0, 0.0)        # mycobot_square.toml's first pose
+
+
+def random_rpy(rng, n):
+    return np.column_stack([rng.uniform(-np.pi, np.pi, n), rng.uniform(-np.pi / 2, np.pi / 2, n),
+                            rng.uniform(-np.pi, np.pi, n)])
+
+
+# ---------------------------------------------------------------------------------------------
+# the Euler convention: R = Rz(rz) Ry(ry) Rx(rx)
+# ---------------------------------------------------------------------------------------------
+def test_convention_is_the_vendors():
+    """Pinned against pymycobot's own matrix (tool_coords.py) and scipy's extrinsic 'xyz'."""
+    tool_coords = pytest.importorskip("pymycobot.tool_coords")
+    rng = np.random.default_rng(0)
+    angles = random_rpy(rng, 200)
+    ours = rpy_to_matrix(angles)
+    for a, R in zip(angles, ours):
+        assert np.allclose(R, tool_coords.CvtEulerAngleToRotationMatrix(a), atol=1e-14)
+    assert np.allclose(ours, Rotation.from_euler("xyz", angles).as_matrix(), atol=1e-14)
+    # and explicitly: roll about the fixed X first, then pitch about Y, then yaw about Z
+    rx, ry, rz = 0.3, -0.4, 1.1
+    Rx = so3.rotvec_to_matrix([rx, 0, 0])
+    Ry = so3.rotvec_to_matrix([0, ry, 0])
+    Rz = so3.rotvec_to_matrix([0, 0, rz])
+    assert np.allclose(rpy_to_matrix([rx, ry, rz]), Rz @ Ry @ Rx, atol=1e-14)
+
+
+def test_round_trip_angles_and_matrices():
+    rng = np.random.default_rng(1)
+    angles = random_rpy(rng, 2000)
+    back = matrix_to_rpy(rpy_to_matrix(angles))
+    assert np.allclose(back, angles, atol=1e-9)
+    # any rotation -> angles in range -> the same rotation
+    R = so3.rotvec_to_matrix(rng.normal(size=(2000, 3)) * 2.0)
+    a = matrix_to_rpy(R)
+    assert np.all(np.abs(a[:, [0, 2]]) <= np.pi) and np.all(np.abs(a[:, 1]) <= np.pi / 2)
+    assert np.max(so3.angle_between(rpy_to_matrix(a), R)) < 1e-12
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_gimbal_lock_is_graceful(sign):
+    rng = np.random.default_rng(2)
+    for rx, rz in rng.uniform(-np.pi, np.pi, (50, 2)):
+        R = rpy_to_matrix([rx, sign * np.pi / 2, rz])
+        a = matrix_to_rpy(R)
+        assert np.all(np.isfinite(a)) and abs(a[1] - sign * np.pi / 2) < 1e-7
+        assert so3.angle_between(rpy_to_matrix(a), R) < 1e-7
+        # with a reference the yaw is kept, the roll absorbs the rest
+        ref = np.array([0.0, sign * np.pi / 2, 0.7])
+        exact = R.copy()
+        exact[0, 0] = exact[1, 0] = 0.0            # cos(ry) exactly 0: the locked case
+        exact[2, 0] = -sign
+        b = matrix_to_rpy(so3.nearest_rotation(exact), reference=ref)
+        assert abs(b[2] - 0.7) < 1e-12 or np.hypot(R[0, 0], R[1, 0]) >= LOCK_TOL
+        assert so3.angle_between(rpy_to_matrix(b), R) < 1e-7
+
+
+def test_pose_conversion_round_trip_and_units():
+    # tool pointing down, yawed 90 deg: rotation vector = pi about (1, 1, 0) / sqrt 2 ...
+    R = rpy_to_matrix(np.radians([180.0, 0.0, 90.0]))
+    pose = np.concatenate([[0.12, -0.03, 0.12], so3.matrix_to_rotvec(R)])
+    c = pose_to_coords(pose)
+    assert np.allclose(c[:3], [120.0, -30.0, 120.0])
+    assert np.isclose(abs(c[3]), 180.0) and np.allclose(c[4:], [0.0, 90.0], atol=1e-9)
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(-0.2, 0.2, (500, 3)), rng.normal(size=(500, 3))])
+    back = coords_to_pose(pose_to_coords(poses), previous=poses)
+    assert np.allclose(back, poses, atol=1e-9)
+
+
+def test_device_resolution_error_is_within_half_a_step():
+    drv = MyCobotRobot(CONFIG, port="unused")
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        p = np.concatenate([rng.uniform([-0.2, -0.2, 0.0], [0.2, 0.2, 0.3]), rng.normal(size=3)])
+        got = codec.ints_to_coords(drv.device_ints(p))
+        assert np.max(np.abs(np.array(got[:3]) - p[:3] * 1000)) <= 0.05 + 1e-9
+        err = so3.angle_between(rpy_to_matrix(np.radians(got[3:])), so3.rotvec_to_matrix(p[3:]))
+        assert np.degrees(err) <= 3 * 0.005 + 1e-9       # three half steps, at worst aligned
+
+
+# ---------------------------------------------------------------------------------------------
+# against the emulator over a pty
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture
+def dev():
+    with MyCobotDevice(coords=START) as d:
+        yield d
+
+
+def driver(d, **kw):
+    kw.setdefault("timeout", 0.25)
+    return open_driver("mycobot", CONFIG, port=d.path, **kw)
+
+
+def test_registered_and_needs_a_port():
+    r = open_driver("mycobot", CONFIG)
+    assert isinstance(r, MyCobotRobot) and r.rate_hz == 20.0 and r.timeout == 0.5
+    assert r.capabilities == {"freedrive", "move"}
+    with pytest.raises(RobotError, match="--port"):
+        r.connect()
+    with pytest.raises(RobotError, match="unknown option"):
+        open_driver("mycobot", CONFIG, port="x", bogus=1)
+
+
+def test_no_such_port():
+    r = open_driver("mycobot", CONFIG, port="/dev/does-not-exist-mycobot")
+    with pytest.raises(ConnectionLost, match="does-not-exist-mycobot"):
+        r.connect()
+
+
+def test_connect_powers_on_and_reads_the_pose(dev):
+    dev.powered = False
+    with driver(dev) as r:
+        assert dev.powered
+        p = r.actual_pose()
+        assert np.allclose(p[:3], [0.12, -0.03, 0.12])
+        assert so3.angle_between(so3.rotvec_to_matrix(p[3:]), rpy_to_matrix(np.radians(START[3:]))) < 1e-9
+        assert r.is_powered() and not r.is_moving() and not r.is_paused()
+    assert dev.commands()[:2] == [Cmd.IS_POWER_ON, Cmd.POWER_ON]
+    assert dev.commands()[-1] == Cmd.STOP                     # the context manager stops
+
+
+def test_streaming_sends_exactly_what_was_asked(dev):
+    rng = np.random.default_rng(5)
+    base = np.array([0.15, 0.0, 0.15])
+    poses = [np.concatenate([base + rng.uniform(-0.02, 0.02, 3),
+                             so3.matrix_to_rotvec(rpy_to_matrix(np.radians([180, 0, 0]))
+                                                  @ so3.rotvec_to_matrix(rng.normal(size=3) * 0.2))])
+             for _ in range(60)]
+    with driver(dev) as r:
+        r.start_streaming()
+        assert dev.fresh_mode == 1
+        want = []
+        for p in poses:
+            want.append(r.device_ints(p))
+            r.servo(p)
+        assert r.stats["motion_sent"] == 60
+        r.stop()
+    got = dev.poses()
+    assert got == want                                       # one frame per cycle, in order
+    for ints, p in zip(got, poses):                          # and each is the pose asked for
+        c = codec.ints_to_coords(ints)
+        assert np.max(np.abs(np.array(c[:3]) - p[:3] * 1000)) <= 0.05 + 1e-9
+        R = Rotation.from_euler("xyz", c[3:], degrees=True).as_matrix()   # independent path
+        assert np.degrees(so3.angle_between(R, so3.rotvec_to_matrix(p[3:]))) <= 0.015 + 1e-9
+    assert dev.commands()[-1] == Cmd.STOP and not dev.moving
+
+
+def test_tool_down_keeps_the_sign_of_180(dev):
+    """rx = +-180 is one angle; noise must not flip the spelling between cycles."""
+    down = so3.matrix_to_rotvec(rpy_to_matrix(np.radians([180.0, 0.0, 0.0])))
+    with driver(dev) as r:
+        r.start_streaming()
+        for k in range(20):
+            wobble = so3.matrix_to_rotvec(so3.rotvec_to_matrix(down) @ so3.rotvec_to_matrix([1e-7 * (-1) ** k, 0, 0]))
+            r.servo(np.concatenate([[0.15, 0.0, 0.15], wobble]))
+    rx = {ints[3] for ints in dev.poses()}
+    assert len(rx) == 1 and abs(rx.pop()) == 18000
+
+
+def test_out_of_range_pose_is_refused_before_sending(dev):
+    with driver(dev) as r:
+        r.start_streaming()
+        with pytest.raises(codec.ValueRangeError, match=r"x = 300 mm is outside"):
+            r.servo([0.3, 0.0, 0.2, math.pi, 0.0, 0.0])
+        assert dev.poses() == []
+
+
+def test_ack_timeout_raises_and_never_resends(dev):
+    with driver(dev, timeout=0.2) as r:
+        r.start_streaming()
+        r.servo([0.15, 0.0, 0.15, math.pi, 0.0, 0.0])
+        dev.mute(-1)
+        t0 = time.monotonic()
+        with pytest.raises(ConnectionLost, match="no reply to SEND_COORDS .* within 0.2 s"):
+            r.servo([0.151, 0.0, 0.15, math.pi, 0.0, 0.0])
+        took = time.monotonic() - t0
+        assert took < 1.0
+        time.sleep(0.1)
+        assert dev.poses() == [(1500, 0, 1500, 18000, 0, 0), (1510, 0, 1500, 18000, 0, 0)]
+        dev.mute(0)
+        assert r.is_powered()                    # the link itself still works
+    assert dev.poses()[-1] == (1510, 0, 1500, 18000, 0, 0) and len(dev.poses()) == 2
+
+
+def test_late_reply_is_not_taken_for_the_next_one(dev):
+    with driver(dev, timeout=0.15, query_retries=0) as r:
+        dev.reply_delay = 0.3
+        with pytest.raises(ConnectionLost):
+            r.is_moving()
+        time.sleep(0.35)                         # the late IS_MOVING reply is now waiting
+        dev.reply_delay = 0.0
+        c = r.actual_coords()
+        assert c == START
+        assert r.stats["stale"] >= 1
+
+
+def test_queries_retry_once(dev):
+    with driver(dev, timeout=0.15) as r:
+        dev.mute(1)
+        assert r.actual_coords() == START
+    assert dev.commands().count(Cmd.GET_COORDS) == 2
+
+
+def test_line_noise_is_survived(dev):
+    dev.garbage = 16
+    with driver(dev) as r:
+        r.start_streaming()
+        for k in range(30):
+            r.servo([0.15 + 0.0005 * k, 0.0, 0.15, math.pi, 0.0, 0.0])
+            assert np.allclose(r.actual_pose()[:3], np.array(dev.coords[:3]) / 1000, atol=0.003)
+    assert len(dev.poses()) == 30
+
+
+def test_closed_port_is_connection_lost(dev):
+    r = driver(dev)
+    r.connect()
+    r.start_streaming()
+    r.servo([0.15, 0.0, 0.15, math.pi, 0.0, 0.0])
+    dev.close_port()
+    with pytest.raises(ConnectionLost, match="went away"):
+        r.servo([0.151, 0.0, 0.15, math.pi, 0.0, 0.0])
+    with pytest.raises(ConnectionLost):
+        r.actual_pose()
+    r.close()
+    with pytest.raises(ConnectionLost):
+        with driver(dev) as r2:
+            pass
+
+
+def test_freedrive_and_move_to(dev):
+    with driver(dev) as r:
+        r.freedrive(True)
+        assert dev.released
+        dev.push((140.0, 10.0, 150.0, 180.0, 0.0, 30.0))
+        p = r.actual_pose()
+        assert np.allclose(p[:3], [0.14, 0.01, 0.15])
+        r.freedrive(False)
+        assert not dev.released
+        goal = np.concatenate([[0.13, 0.0, 0.14], so3.matrix_to_rotvec(rpy_to_matrix(np.radians([180, 0, 10])))])
+        r.move_to(goal, speed=0.1, acceleration=0.5)
+        assert np.allclose(dev.coords[:3], [130.0, 0.0, 140.0], atol=1.0)
+        assert dev.fresh_mode == 0                # approach moves are queued, not streamed
+
+
+def test_transport_on_loop_url():
+    t = SerialTransport("loop://", timeout=0.1)
+    t.open()
+    try:
+        t.write(codec.get_coords())
+        got = b""
+        deadline = time.monotonic() + 0.5
+        while len(got) < 5 and time.monotonic() < deadline:
+            got += t.read(deadline)
+        assert got == codec.get_coords()
+        assert t.read(time.monotonic() + 0.05) == b""
+    finally:
+        t.close()
+    assert not t.is_open
+    with pytest.raises(ConnectionLost, match="not open"):
+        t.write(b"x")
