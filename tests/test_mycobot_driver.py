@@ -282,3 +282,54 @@ def test_transport_on_loop_url():
     assert not t.is_open
     with pytest.raises(ConnectionLost, match="not open"):
         t.write(b"x")
+
+
+# ---------------------------------------------------------------------------------------------
+# a planned program streamed through the control loop (real clock, 9 s of trajectory)
+# ---------------------------------------------------------------------------------------------
+def test_streamed_square_arrives_intact():
+    from motionctl.loop import ControlLoop
+    from motionctl.planner import plan
+    from motionctl.program import load_program
+
+    root = __import__("pathlib").Path(__file__).resolve().parent.parent
+    traj = plan(load_program(root / "configs" / "programs" / "mycobot_square.toml"))
+    assert traj.robot.name == "mycobot280"
+    with MyCobotDevice(coords=START) as dev:
+        with open_driver("mycobot", traj.robot, port=dev.path) as r:
+            res = ControlLoop(traj, r).run()
+        assert res.status == "completed"
+        n = res.log.n
+        cmd = np.asarray(res.log.cmd[:n], dtype=float)
+        ts = np.asarray(res.log.t[:n], dtype=float)
+        assert n == int(round(traj.duration * CONFIG.rate_hz)) + 1
+
+        # the loop commanded the planned trajectory ...
+        for t, c in zip(ts, cmd):
+            p, B = traj.sample(t)
+            assert np.allclose(c[:3], p, atol=1e-12)
+            assert so3.angle_between(so3.rotvec_to_matrix(c[3:]), so3.nearest_rotation(B)) < 1e-9
+
+        # ... and the arm received every cycle's pose once, in order, at the device resolution
+        got = np.array(dev.poses(), dtype=float)
+        assert got.shape == (n, 6)
+        assert np.all(np.abs(got[:, :3] - cmd[:, :3] * 1e4) <= 0.5 + 1e-9)
+        euler = np.round(Rotation.from_rotvec(cmd[:, 3:]).as_euler("xyz", degrees=True) * 100)
+        d = got[:, 3:] - euler
+        assert np.all(d[:, 1] == 0) and np.all(np.mod(d[:, [0, 2]], 36000) == 0)   # +-180 spellings
+        for ints, c in zip(got, cmd):
+            R = rpy_to_matrix(np.radians(ints[3:] / 100))
+            assert np.degrees(so3.angle_between(R, so3.rotvec_to_matrix(c[3:]))) <= 0.015 + 1e-9
+        assert len({int(v) for v in got[:, 3]}) == 1              # tool down: one spelling of 180
+
+        # fresh mode before the stream, a stop after it; the arm is at rest at the end pose
+        cmds = dev.commands()
+        first = cmds.index(Cmd.SEND_COORDS)
+        assert Cmd.SET_FRESH_MODE in cmds[:first] and dev.fresh_mode == 1
+        assert Cmd.STOP in cmds[cmds.index(Cmd.SEND_COORDS) + n:]
+        assert dev.wait_idle(2.0)
+        here = dev.coords
+        time.sleep(0.1)
+        assert dev.coords == here and not dev.moving
+        end = traj.sample(traj.duration)[0] * 1000
+        assert np.allclose(here[:3], end, atol=2.0)
