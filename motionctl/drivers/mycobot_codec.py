@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 from ..errors import MotionError
 
@@ -202,7 +202,7 @@ def _byte(v, name, lo, hi):
 
 
 def _pose_bytes(ints) -> bytes:
-    return struct.pack(">6h", *ints)
+    return struct.pack(">6h", *ints)   # ints already range-checked
 
 
 def send_coords(coords, speed: int, mode: int | None = 1, limits=MYCOBOT280_LIMITS) -> bytes:
@@ -284,8 +284,7 @@ def coords_reply(ints) -> bytes:
 # --------------------------------------------------------------------------------------------
 # decoding
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Frame:
+class Frame(NamedTuple):
     """One decoded frame.
 
     Attributes
@@ -309,9 +308,14 @@ class Frame:
     raw: bytes
 
 
+_POSE = struct.Struct(">6h")
+_CMDS = {int(c): c for c in Cmd}
+
+
 def _decode_reply(cmd, data):
     if cmd == Cmd.GET_COORDS:
-        return ints_to_coords(struct.unpack(">6h", data))
+        x, y, z, a, b, c = _POSE.unpack(data)
+        return (x / POS_SCALE, y / POS_SCALE, z / POS_SCALE, a / ANG_SCALE, b / ANG_SCALE, c / ANG_SCALE)
     return data[0] if data else None
 
 
@@ -403,12 +407,11 @@ class Decoder:
                 continue
             raw = bytes(buf[i:end])
             data = raw[4:-1]
-            try:
-                c = Cmd(cmd)
-            except ValueError:
-                c = cmd
-            value = self._decode(c, data) if isinstance(c, Cmd) else data
-            out.append(Frame(c, data, value, raw))
+            c = _CMDS.get(cmd)
+            if c is None:
+                out.append(Frame(cmd, data, data, raw))
+            else:
+                out.append(Frame(c, data, self._decode(c, data), raw))
             i = end
         del buf[:i]
         return out
