@@ -14,8 +14,8 @@ hold)::
 
 integrated exactly over each interval (no step-size error, so a stalled reply or a jitter in
 the period is simulated correctly). Following a ramp, the actual pose lags the command by
-``lookahead_time + 1 / gain`` seconds: 0.03 s and gain 300 give 33 ms, the 34 ms (17 cycles at
-2 ms) UR users measure. Position is filtered per coordinate; orientation by the same update on
+``lookahead_time + 1 / gain`` seconds, plus half a period for holding each target: 0.03 s and
+gain 300 at 500 Hz give 34.3 ms, the 34 ms (17 cycles at 2 ms) UR users measure. Position is filtered per coordinate; orientation by the same update on
 the unit quaternion (sign-aligned, renormalized), which equals the geodesic filter to first
 order in the per-cycle rotation.
 
@@ -32,6 +32,8 @@ the stream started, from 0, so ``N`` commands are accepted before the fault:
 ``stall@N:S``           call N is accepted but its reply takes S seconds (default 0.05): real
                         sleep on a real clock, S of virtual time on a virtual one
 ``freeze@N``            from call N on the actual pose stops following (commands still accepted)
+``interrupt@N``         call N raises :class:`KeyboardInterrupt`, as a Ctrl-C arriving during
+                        the call would (the arm itself keeps its state)
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from .base import Robot
 
 __all__ = ["MockRobot", "parse_faults", "FAULT_KINDS"]
 
-FAULT_KINDS = ("connection_lost", "protective_stop", "emergency_stop", "stall", "freeze")
+FAULT_KINDS = ("connection_lost", "protective_stop", "emergency_stop", "stall", "freeze", "interrupt")
 
 _OPTIONS = ("pose", "lookahead_time", "gain", "fault", "clock", "guide", "rate_hz", "host", "port")
 
@@ -189,6 +191,7 @@ class MockRobot(Robot):
             lookahead_time=options.get("lookahead_time") or servo.get("lookahead_time", 0.1),
             gain=options.get("gain") or servo.get("gain", 300.0))
         self.faults = parse_faults(options.get("fault"))
+        self._fired = set()
         guide = options.get("guide")
         if guide == "circle":
             guide = _circle_guide()
@@ -236,8 +239,8 @@ class MockRobot(Robot):
 
     @property
     def lag(self) -> float:
-        """Steady-state lag behind a ramp, s: ``lookahead_time + 1 / gain``."""
-        return self.lookahead_time + 1.0 / self.gain
+        """Steady-state lag behind a ramp streamed at ``rate_hz``, s: ``lookahead_time + 1 / gain + period / 2``."""
+        return self.lookahead_time + 1.0 / self.gain + 0.5 / self.rate_hz
 
     def bind_clock(self, clock) -> None:
         """Use ``clock`` from now on (the control loop shares its clock with the mock)."""
@@ -365,7 +368,10 @@ class MockRobot(Robot):
         self._advance(now)
         k = self._cycle
         fault = self.faults.get(k)
+        if fault is not None and k in self._fired:
+            fault = None         # each fault fires once (a stream restarted after it goes on)
         if fault is not None:
+            self._fired.add(k)
             kind, arg = fault
             if kind == "connection_lost":
                 self._halt()
@@ -379,6 +385,8 @@ class MockRobot(Robot):
                 self._halt()
                 self.state = "emergency_stop"
                 raise EmergencyStop(f"mock: emergency stop at cycle {k} (injected)")
+            if kind == "interrupt":
+                raise KeyboardInterrupt(f"mock: interrupt at cycle {k} (injected)")
             if kind == "freeze":
                 self.frozen = True
         px, py, pz, rx, ry, rz = pose
