@@ -262,7 +262,8 @@ def test_freedrive_and_move_to(dev):
         assert not dev.released
         goal = np.concatenate([[0.13, 0.0, 0.14], so3.matrix_to_rotvec(rpy_to_matrix(np.radians([180, 0, 10])))])
         r.move_to(goal, speed=0.1, acceleration=0.5)
-        assert np.allclose(dev.coords[:3], [130.0, 0.0, 140.0], atol=1.0)
+        assert not dev.moving                     # returns once the arm is there and at rest
+        assert np.allclose(dev.coords[:3], [130.0, 0.0, 140.0], atol=1e-9)
         assert dev.fresh_mode == 0                # approach moves are queued, not streamed
 
 

@@ -244,7 +244,9 @@ class MyCobotRobot(Robot):
 
         ``speed`` (m/s) maps onto the speed byte as a fraction of the config's ``max_speed``;
         ``acceleration`` is the arm's own (the protocol has no field for it). ``tolerance`` is
-        (mm, deg). Raises RobotError if the arm does not arrive within 3x the nominal time + 2 s.
+        (mm, deg); the move ends when the arm is that close and reports it is not moving. Raises
+        RobotError if the arm does not arrive within 3x the nominal time (at
+        the config's top linear and angular speeds scaled by the speed byte) + 2 s.
         """
         if not speed > 0:
             raise RobotError(f"move_to speed must be > 0 m/s, got {speed!r}")
@@ -256,14 +258,19 @@ class MyCobotRobot(Robot):
         goal = np.asarray(self.to_coords(pose), dtype=float)
         self._send_pose(pose, byte)
         dist_m = float(np.linalg.norm(goal[:3] - start[:3])) / 1000.0
-        budget = 3.0 * dist_m / (vmax * byte / 100.0) + 2.0
+        ang = float(_angle(start[3:], goal[3:]))
+        wmax = self.config.limits.max_angular_speed
+        budget = 3.0 * max(dist_m / vmax, ang / wmax) / (byte / 100.0) + 2.0
         end = time.monotonic() + budget
         tol_mm, tol_deg = tolerance
         while True:
             now = np.asarray(self.actual_coords(), dtype=float)
             d_mm = float(np.linalg.norm(now[:3] - goal[:3]))
             d_deg = float(np.degrees(_angle(now[3:], goal[3:])))
-            if d_mm <= tol_mm and d_deg <= tol_deg:
+            close = d_mm <= tol_mm and d_deg <= tol_deg
+            # arrived = close and at rest; at the deadline close is enough (is_moving is a
+            # query the vendor marks as unreliable on some firmware)
+            if close and (not self.is_moving() or time.monotonic() > end):
                 return
             if time.monotonic() > end:
                 raise RobotError(f"myCobot did not reach the approach pose within {budget:.1f} s"
