@@ -175,8 +175,9 @@ def _interpolate(program, tau, P, R, insert, name):
             for j in np.nonzero(bad)[0]:
                 lo, hi = int(math.floor(src[j])), int(math.ceil(src[j + 1]))
                 ang = math.degrees(float(so3.angle_between(R[j], R[j + 1])))
+                why = "" if ang >= 1.0 else ", spilled over from the neighbouring turn"
                 pairs.append(f"waypoints[{lo}] and waypoints[{hi}] ({ang:.1f} deg apart: "
-                             f"max|B^T B - I| {dmax[j]:.3g}, min det {dmin[j]:.3g})")
+                             f"max|B^T B - I| {dmax[j]:.3g}, min det {dmin[j]:.3g}{why})")
             raise PlanningError(
                 f"{name}: key orientations too far apart, the pseudo frame is degenerate "
                 f"(needs max|B^T B - I| <= {MAX_DEFECT:g} and det B >= {MIN_DET:g}) between "

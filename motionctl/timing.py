@@ -157,7 +157,7 @@ def _candidates(f, keep=0.9, most=16):
     return idx
 
 
-def peaks(spline, per_span: int = 16, levels: int = 2, points: int = 17):
+def peaks(spline, per_span: int = 16, levels: int = 3, points: int = 17):
     """Peak |v|, |a|, |ω|, |α| of ``spline`` and where they occur.
 
     Dense sampling (``per_span`` points per polynomial piece), then ``levels`` rounds of local
