@@ -270,6 +270,8 @@ def test_decoder_refuses_implausible_frames():
     assert d.feed(bytes([0xFE, 0xFE, 31, 0x23]) + bytes(29) + b"\xfa") == []
     assert d.feed(bytes.fromhex("FE FE 05 23 00 00 00 FA")) == []         # coords need 12 bytes
     assert d.feed(bytes.fromhex("FE FE 03 25 01 00")) == []               # no FA
+    empty = d.feed(codec.reply(Cmd.GET_COORDS))                           # no pose to give
+    assert len(empty) == 1 and empty[0].value is None
     ok = codec.status_reply(Cmd.STOP, 1)
     assert [f.cmd for f in d.feed(ok)] == [Cmd.STOP]
     # unknown commands: dropped when strict, yielded raw otherwise

@@ -225,6 +225,16 @@ def test_queries_retry_once(dev):
     assert dev.commands().count(Cmd.GET_COORDS) == 2
 
 
+def test_empty_pose_reply_is_a_robot_error(dev):
+    with driver(dev) as r:
+        dev.no_pose = True
+        with pytest.raises(RobotError, match="without a pose") as e:
+            r.actual_pose()
+        assert not isinstance(e.value, ConnectionLost)
+        dev.no_pose = False
+        assert r.actual_coords() == START
+
+
 def test_line_noise_is_survived(dev):
     dev.garbage = 16
     with driver(dev) as r:

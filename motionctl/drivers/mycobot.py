@@ -189,13 +189,15 @@ class MyCobotRobot(Robot):
     # -- state ----------------------------------------------------------------------------------
     def actual_pose(self) -> np.ndarray:
         """GET_COORDS as ``[x, y, z (m), rotation vector (rad)]``."""
-        coords = self._query(codec.get_coords(), Cmd.GET_COORDS)
-        pose = coords_to_pose(np.asarray(coords, dtype=float), self._last_pose)
-        return pose
+        return coords_to_pose(np.asarray(self.actual_coords(), dtype=float), self._last_pose)
 
     def actual_coords(self) -> tuple:
-        """GET_COORDS in the arm's units (mm, deg)."""
-        return self._query(codec.get_coords(), Cmd.GET_COORDS)
+        """GET_COORDS in the arm's units (mm, deg). RobotError if the arm sends no pose."""
+        coords = self._query(codec.get_coords(), Cmd.GET_COORDS)
+        if coords is None:
+            raise RobotError(f"the myCobot on {self.port!r} answered GET_COORDS without a pose"
+                             " (not calibrated, or its kinematics failed)")
+        return coords
 
     def is_moving(self) -> bool:
         return bool(self._query(codec.is_moving(), Cmd.IS_MOVING))

@@ -100,7 +100,7 @@ REQUEST_DATA.update({
 #: FA``); zero is accepted too, since a firmware that acknowledges without a status still acks.
 REPLY_DATA = {c: frozenset({0, 1}) for c in _STATUS}
 REPLY_DATA.update({c: frozenset({1}) for c in _FLAG})
-REPLY_DATA[Cmd.GET_COORDS] = frozenset({12})
+REPLY_DATA[Cmd.GET_COORDS] = frozenset({0, 12})      # empty: the arm has no pose to give
 
 
 class ValueRangeError(MotionError, ValueError):
@@ -295,7 +295,7 @@ class Frame(NamedTuple):
         The DATA bytes.
     value : object
         ``data`` decoded for the decoder's role. Replies: ``int`` status / flag, or a tuple of
-        6 floats ``(x, y, z mm, rx, ry, rz deg)`` for GET_COORDS. Requests: ``None`` for no data,
+        6 floats ``(x, y, z mm, rx, ry, rz deg)`` for GET_COORDS (``None`` if it came empty). Requests: ``None`` for no data,
         a dict ``{"coords": (6 floats), "ints": (6 int), "speed", "mode"}`` for SEND_COORDS,
         ``{"coords", "ints", "flag"}`` for IS_IN_POSITION, else the first data byte.
     raw : bytes
@@ -314,6 +314,8 @@ _CMDS = {int(c): c for c in Cmd}
 
 def _decode_reply(cmd, data):
     if cmd == Cmd.GET_COORDS:
+        if not data:
+            return None
         x, y, z, a, b, c = _POSE.unpack(data)
         return (x / POS_SCALE, y / POS_SCALE, z / POS_SCALE, a / ANG_SCALE, b / ANG_SCALE, c / ANG_SCALE)
     return data[0] if data else None

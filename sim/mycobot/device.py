@@ -22,9 +22,10 @@ What it does
   the arm "by hand" (for teaching tests).
 - Records every frame received (:attr:`received`) and every pose commanded (:meth:`poses`).
 
-Faults on request (:meth:`mute`, :attr:`garbage`, :attr:`reply_delay`, :meth:`close_port`):
-drop replies, put random bytes before each reply, answer late, or close the port under the
-client's feet (its next read or write fails with EIO).
+Faults on request (:meth:`mute`, :attr:`garbage`, :attr:`reply_delay`, :attr:`no_pose`,
+:meth:`close_port`): drop replies, put random bytes before each reply, answer late, answer
+GET_COORDS without a pose, or close the port under the client's feet (its next read or write
+fails with EIO).
 """
 
 from __future__ import annotations
@@ -98,6 +99,8 @@ class MyCobotDevice:
         self.garbage = 0
         #: Seconds every reply is held back (fault: a slow arm); 0 = immediate.
         self.reply_delay = 0.0
+        #: Fault: GET_COORDS answered with no data (an arm that cannot compute its pose).
+        self.no_pose = False
         self._mute = 0
         self._pending = []                  # (due time, bytes)
         #: Every frame received: list of (monotonic time, codec.Frame).
@@ -303,6 +306,8 @@ class MyCobotDevice:
                 self._command(np.array(v["coords"], float), max(1, min(100, v["speed"])))
             return codec.status_reply(c, 1)
         if c == Cmd.GET_COORDS:
+            if self.no_pose:
+                return codec.reply(c)
             ints = [int(np.clip(n, -32768, 32767)) for n in
                     (np.round(np.concatenate([self._pos * 10.0, self._rpy * 100.0])))]
             return codec.coords_reply(ints)
