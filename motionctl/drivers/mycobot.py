@@ -1,4 +1,4 @@
-"""Driver for the Elephant Robotics myCobot 280 (serial): ``--robot mycobot280 --port PORT``.
+"""Driver for the Elephant Robotics myCobot 280 (serial): ``--robot mycobot --port PORT``.
 
 Three layers, each replaceable: :mod:`.mycobot_codec` (bytes, no I/O) beneath
 :mod:`.serial_transport` (pyserial, deadlines) beneath this :class:`MyCobotRobot` (the

@@ -30,6 +30,7 @@ data length each command allows makes that unlikely.
 from __future__ import annotations
 
 import math
+import numbers
 import struct
 from enum import IntEnum
 from typing import NamedTuple
@@ -194,7 +195,8 @@ def ints_to_coords(ints) -> tuple:
 
 
 def _byte(v, name, lo, hi):
-    if isinstance(v, bool) or not isinstance(v, int) and not (isinstance(v, float) and v.is_integer()):
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) and not (
+            isinstance(v, float) and v.is_integer()):
         raise ValueRangeError(f"{name} must be an integer {lo}..{hi}, got {v!r}")
     if not lo <= int(v) <= hi:
         raise ValueRangeError(f"{name} = {v!r} is outside {lo}..{hi}")
@@ -217,9 +219,10 @@ def send_coords(coords, speed: int, mode: int | None = 1, limits=MYCOBOT280_LIMI
 def send_coords_ints(ints, speed: int, mode: int | None = 1) -> bytes:
     """SEND_COORDS of six device integers (0.1 mm, 0.01 deg) already checked and rounded."""
     ints = tuple(ints)
-    if len(ints) != 6 or not all(isinstance(n, int) and _INT16[0] <= n <= _INT16[1] for n in ints):
+    if len(ints) != 6 or not all(isinstance(n, numbers.Integral) and _INT16[0] <= n <= _INT16[1]
+                                 for n in ints):
         raise ValueRangeError(f"need 6 int16 device integers, got {ints!r}")
-    data = _pose_bytes(ints) + bytes((_byte(speed, "speed", 1, 100),))
+    data = _pose_bytes([int(n) for n in ints]) + bytes((_byte(speed, "speed", 1, 100),))
     if mode is not None:
         data += bytes((_byte(mode, "mode", 0, 1),))
     return frame(Cmd.SEND_COORDS, data)
