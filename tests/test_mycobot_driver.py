@@ -242,6 +242,7 @@ def test_line_noise_is_survived(dev):
         for k in range(30):
             r.servo([0.15 + 0.0005 * k, 0.0, 0.15, math.pi, 0.0, 0.0])
             assert np.allclose(r.actual_pose()[:3], np.array(dev.coords[:3]) / 1000, atol=0.003)
+        assert r.discarded_bytes > 0
     assert len(dev.poses()) == 30
 
 

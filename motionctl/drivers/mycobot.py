@@ -91,8 +91,14 @@ class MyCobotRobot(Robot):
         self._last_coords = None      # last commanded coords (mm, deg): gimbal-lock reference
         self._last_pose = None        # last pose of ours: rotation-vector continuity
         self._last_ints = None        # last device integers sent: +-180 deg spelling
-        #: Counters: frames sent, replies received, bytes discarded as garbage.
+        #: Counters: frames sent, SEND_COORDS among them, replies taken, stale input skipped
+        #: (late replies, frames of another CMD). Garbage bytes: :attr:`discarded_bytes`.
         self.stats = {"sent": 0, "motion_sent": 0, "replies": 0, "stale": 0}
+
+    @property
+    def discarded_bytes(self) -> int:
+        """Bytes the reply decoder skipped while resynchronizing (line noise, torn frames)."""
+        return self._decoder.discarded
 
     # -- link -----------------------------------------------------------------------------------
     def connect(self) -> None:
