@@ -1,0 +1,414 @@
+"""The simulated arm: joint state, motion generators, and the servo tracking model.
+
+The arm's state is its six joint angles; the TCP pose is always their forward kinematics, so
+``actual_q``, ``actual_TCP_pose`` and ``actual_TCP_speed`` agree by construction. Motion
+generators (one active at a time, as on the controller) advance the joints every control tick:
+
+servo (servoj / servoL)
+    URScript's ``servoj`` smooths the target over ``lookahead_time`` and tracks the smoothed
+    target with a proportional ``gain``; servoL is ``servoj(get_inverse_kin(pose))``. Modelled
+    in joint space, like the controller, as two first-order lags in cascade with the last
+    target held (zero-order hold), integrated exactly per tick::
+
+        y' = (u - y) / lookahead_time      # smoothed set point (reported as target_q)
+        x' = gain * (y - x)                # the joints (actual_q)
+
+    Following a ramp the arm lags the stream by ``lookahead_time + 1 / gain`` s (0.03 s and
+    300 give 33 ms), the same model as ``motionctl.drivers.mock``.
+linear move (movel)
+    Trapezoidal speed profile along the straight line at the commanded speed and
+    acceleration, the orientation turning in proportion (geodesic); the joints follow by
+    inverse kinematics nearest the previous joint angles.
+joint move (movej), speed modes (speedl / speedj), stops (stopl / stopj, safety stops)
+    Trapezoids and ramps in the space the command names; a stop scales the current joint
+    velocity down linearly to zero, so the arm decelerates along its path.
+teach
+    Freedrive: the joints go wherever the hand (a test hook) puts the TCP.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .kinematics import IKError, URKinematics, quat_to_rotvec, rotvec_to_quat
+
+__all__ = ["Arm", "IKError"]
+
+HOME_Q = (0.0, -1.5707963267948966, 1.5707963267948966, -1.5707963267948966,
+          -1.5707963267948966, 0.0)
+
+
+def _trapezoid(length, v, a):
+    """Duration and accelerating time of a rest-to-rest trapezoid over ``length``."""
+    if length <= 0.0:
+        return 0.0, 0.0
+    if length >= v * v / a:
+        ta = v / a
+        return length / v + ta, ta
+    ta = math.sqrt(length / a)
+    return 2.0 * ta, ta
+
+
+def _trapezoid_distance(t, T, ta, length, a):
+    """Distance travelled at time ``t`` on the trapezoid (T, ta) of ``length``."""
+    if t >= T:
+        return length
+    if t <= 0.0:
+        return 0.0
+    vpk = a * ta
+    if t < ta:
+        return 0.5 * a * t * t
+    if t > T - ta:
+        r = T - t
+        return length - 0.5 * a * r * r
+    return 0.5 * a * ta * ta + vpk * (t - ta)
+
+
+def _slerp(q0, q1, s):
+    """Geodesic interpolation of unit quaternions (w, x, y, z), shortest way."""
+    w0, x0, y0, z0 = q0
+    w1, x1, y1, z1 = q1
+    dot = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    if dot < 0.0:
+        w1, x1, y1, z1, dot = -w1, -x1, -y1, -z1, -dot
+    if dot > 0.9999999:
+        w, x, y, z = (w0 + s * (w1 - w0), x0 + s * (x1 - x0), y0 + s * (y1 - y0), z0 + s * (z1 - z0))
+    else:
+        th = math.acos(dot)
+        st = math.sin(th)
+        k0, k1 = math.sin((1.0 - s) * th) / st, math.sin(s * th) / st
+        w, x, y, z = k0 * w0 + k1 * w1, k0 * x0 + k1 * x1, k0 * y0 + k1 * y1, k0 * z0 + k1 * z1
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return w * n, x * n, y * n, z * n
+
+
+def _quat_angle(q0, q1):
+    d = abs(q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3])
+    return 2.0 * math.acos(min(1.0, d))
+
+
+def _quat_delta_rotvec(q_new, q_old):
+    """Rotation vector of ``q_new * conj(q_old)`` (base-frame rotation from old to new)."""
+    w1, x1, y1, z1 = q_new
+    w0, x0, y0, z0 = q_old
+    # q_new * conj(q_old)
+    w = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
+    x = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
+    y = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
+    z = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
+    return quat_to_rotvec(w, x, y, z)
+
+
+class Arm:
+    """Joint state and the active motion generator of one simulated UR arm.
+
+    Parameters
+    ----------
+    kinematics : URKinematics
+    dt : float
+        Control period, s (0.002 on e-Series, 0.008 on CB3).
+    q0 : sequence of 6 float, optional
+        Initial joint angles (default: UR's upright "home" with the tool pointing down).
+
+    Attributes
+    ----------
+    q, qd : list of 6 float
+        Actual joint angles (rad) and velocities (rad/s).
+    q_set, qd_set : list of 6 float
+        The joint set point the controller tracks (``target_q``) and its velocity.
+    pose, pose_set : tuple of 6 float
+        Forward kinematics of ``q`` and of ``q_set``.
+    tcp_speed, tcp_speed_set : tuple of 6 float
+        Linear (m/s) and angular (rad/s) TCP velocity, base frame.
+    mode : str
+        ``idle``, ``servo``, ``movel``, ``movej``, ``speedl``, ``speedj``, ``stopping``, ``teach``.
+    """
+
+    def __init__(self, kinematics: URKinematics, dt: float, q0=None):
+        self.kin = kinematics
+        self.dt = float(dt)
+        q = list(HOME_Q if q0 is None else map(float, q0))
+        self.q, self.qd = q, [0.0] * 6
+        self.q_set, self.qd_set = list(q), [0.0] * 6
+        self.pose = self.pose_set = kinematics.forward(q)
+        self._quat = self._quat_set = rotvec_to_quat(*self.pose[3:])
+        self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
+        self.mode = "idle"
+        self.moves_done = 0           # count of finished moves (the script waits on it)
+        self._servo_u = list(q)
+        self._servo_coef = None
+        self._move = None
+        self._speed = None
+        self._stop = None
+        self._hand = None
+
+    # ------------------------------------------------------------------------- queries
+    @property
+    def moving(self) -> bool:
+        """Whether any joint moves faster than 1e-9 rad/s or a motion generator is active."""
+        if self.mode in ("movel", "movej", "speedl", "speedj", "stopping"):
+            return True
+        return max(abs(v) for v in self.qd) > 1e-9
+
+    def ik(self, pose, q_near=None):
+        """Joint angles for a flange pose, nearest ``q_near`` (default: the actual joints)."""
+        return self.kin.inverse(pose, self.q if q_near is None else q_near)
+
+    # ------------------------------------------------------------------------- commands
+    def servo_j(self, q_target, lookahead_time, gain):
+        """Track ``q_target`` with the servoj model (see module docstring)."""
+        if self.mode != "servo":
+            # start from rest at the current joints: the set point is where the arm is
+            self.q_set = list(self.q)
+            self.qd_set = [0.0] * 6
+            self.mode = "servo"
+        self._servo_u = list(q_target)
+        la = min(max(float(lookahead_time), 0.03), 0.2)
+        g = min(max(float(gain), 100.0), 2000.0)
+        key = (la, g)
+        if self._servo_coef is None or self._servo_coef[0] != key:
+            dt = self.dt
+            a = 1.0 / la
+            e1, e2 = math.exp(-a * dt), math.exp(-g * dt)
+            c = g * dt * e2 if abs(g - a) < 1e-9 * g else g / (g - a) * (e1 - e2)
+            self._servo_coef = (key, e1, e2, c)
+
+    def servo_l(self, pose, lookahead_time, gain):
+        """servoL = servoj(get_inverse_kin(pose)): IK nearest the current set point.
+
+        Raises
+        ------
+        IKError
+            The pose is out of reach (the controller's script then stops with a runtime error).
+        """
+        near = self._servo_u if self.mode == "servo" else self.q
+        self.servo_j(self.kin.inverse(pose, near), lookahead_time, gain)
+
+    def move_l(self, pose, v, a):
+        """Start a linear move to ``pose`` at tool speed ``v`` (m/s), acceleration ``a`` (m/s^2).
+
+        Raises
+        ------
+        IKError
+            The target is out of reach (checked before moving, as URScript does).
+        """
+        self.kin.inverse(pose, self.q)  # preflight: the target itself must be reachable
+        p0, q0 = self.pose[:3], self._quat
+        p1, q1 = tuple(pose[:3]), rotvec_to_quat(*pose[3:])
+        length = math.dist(p0, p1)
+        angle = _quat_angle(q0, q1)
+        v, a = max(float(v), 1e-6), max(float(a), 1e-6)
+        measure = length if length > 1e-7 else angle   # pure rotations: v, a read as rad/s, rad/s^2
+        T, ta = _trapezoid(measure, v, a)
+        self._move = ("l", p0, p1, q0, q1, measure, T, ta, a, 0.0, tuple(pose))
+        self.mode = "movel"
+
+    def move_j(self, q_target, v, a):
+        """Start a joint move (synchronized trapezoid; the farthest joint at ``v`` rad/s)."""
+        q0 = list(self.q)
+        delta = [t - s for t, s in zip(q_target, q0)]
+        measure = max(abs(x) for x in delta)
+        v, a = max(float(v), 1e-6), max(float(a), 1e-6)
+        T, ta = _trapezoid(measure, v, a)
+        self._move = ("j", q0, delta, measure, T, ta, a, 0.0, list(q_target))
+        self.mode = "movej"
+
+    def speed_l(self, xd, a):
+        """Accelerate (``a`` m/s^2) to TCP velocity ``xd`` [vx, vy, vz, wx, wy, wz] and hold it."""
+        cur = list(self.tcp_speed) if self.mode in ("speedl", "speedj", "servo", "movel") else [0.0] * 6
+        self._speed = ("l", cur, list(map(float, xd)), max(float(a), 1e-6))
+        self.mode = "speedl"
+
+    def speed_j(self, qd, a):
+        """Accelerate (``a`` rad/s^2) to joint velocity ``qd`` and hold it."""
+        self._speed = ("j", list(self.qd), list(map(float, qd)), max(float(a), 1e-6))
+        self.mode = "speedj"
+
+    def stop(self, deceleration, linear=True):
+        """Decelerate to rest along the current path (stopl: ``deceleration`` in m/s^2 of the
+        TCP; stopj: rad/s^2 of the fastest joint)."""
+        qd = list(self.qd)
+        if linear:
+            speed = math.sqrt(sum(v * v for v in self.tcp_speed[:3]))
+            if speed < 1e-6:  # pure rotation: read the deceleration as rad/s^2
+                speed = math.sqrt(sum(v * v for v in self.tcp_speed[3:]))
+        else:
+            speed = max(abs(v) for v in qd)
+        dec = max(float(deceleration), 1e-6)
+        T = speed / dec
+        self._move = None
+        self._speed = None
+        if T < 0.5 * self.dt or speed < 1e-9:
+            self._halt()
+            return
+        self._stop = (qd, T, 0.0)
+        self.mode = "stopping"
+
+    def teach(self, enable):
+        """Enter / leave freedrive. Entering stops any motion at once (the arm is held)."""
+        if enable:
+            self._move = self._speed = self._stop = None
+            self._hand = None
+            self._halt()
+            self.mode = "teach"
+        elif self.mode == "teach":
+            self._hand = None
+            self._halt()
+
+    def hand_guide(self, pose):
+        """Freedrive only: the hand puts the TCP at ``pose`` (reached on the next tick).
+
+        Raises
+        ------
+        RuntimeError
+            Not in freedrive (the brakes / joint controllers hold the arm).
+        IKError
+            The pose is out of reach.
+        """
+        if self.mode != "teach":
+            raise RuntimeError("the arm only moves by hand in freedrive (teach mode)")
+        self._hand = self.kin.inverse(pose, self.q)
+
+    def set_joints(self, q):
+        """Teleport to joint angles ``q`` at rest (test setup only)."""
+        q = list(map(float, q))
+        self._move = self._speed = self._stop = self._hand = None
+        self.q, self.q_set = q, list(q)
+        self.qd, self.qd_set = [0.0] * 6, [0.0] * 6
+        self.pose = self.pose_set = self.kin.forward(q)
+        self._quat = self._quat_set = rotvec_to_quat(*self.pose[3:])
+        self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
+        if self.mode != "teach":
+            self.mode = "idle"
+
+    def _halt(self):
+        self.qd = [0.0] * 6
+        self.q_set, self.qd_set = list(self.q), [0.0] * 6
+        self.pose_set, self._quat_set = self.pose, self._quat
+        self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
+        self._move = self._speed = self._stop = None
+        if self.mode != "teach":
+            self.mode = "idle"
+
+    # ------------------------------------------------------------------------- one tick
+    def step(self):
+        """Advance one control period. Raises IKError if a Cartesian motion leaves the reach
+        (the caller turns that into a protective stop)."""
+        dt = self.dt
+        mode = self.mode
+        q_old = self.q
+        if mode == "idle":
+            return
+        if mode == "servo":
+            _, e1, e2, c = self._servo_coef
+            u, y, x = self._servo_u, self.q_set, self.q
+            ys_old = y
+            xn = [ui + (xi - ui) * e2 + (yi - ui) * c for ui, xi, yi in zip(u, x, y)]
+            yn = [ui + (yi - ui) * e1 for ui, yi in zip(u, y)]
+            self.q, self.q_set = xn, yn
+            self.qd_set = [(b - a) / dt for a, b in zip(ys_old, yn)]
+            self._set_poses(q_old, set_point=True)
+            return
+        if mode == "movel":
+            (_, p0, p1, q0, q1, measure, T, ta, a, t, target) = self._move
+            t += dt
+            if t >= T:
+                q = self.kin.inverse(target, self.q)
+                self._move = None
+                self._finish_move(q, q_old)
+                return
+            s = _trapezoid_distance(t, T, ta, measure, a) / measure if measure > 0 else 1.0
+            p = tuple(p0[i] + s * (p1[i] - p0[i]) for i in range(3))
+            qt = _slerp(q0, q1, s)
+            pose = p + quat_to_rotvec(*qt)
+            self._move = self._move[:9] + (t, target)
+            self.q = self.kin.inverse(pose, self.q)
+        elif mode == "movej":
+            (_, q0, delta, measure, T, ta, a, t, target) = self._move
+            t += dt
+            if t >= T:
+                self._move = None
+                self._finish_move(list(target), q_old)
+                return
+            s = _trapezoid_distance(t, T, ta, measure, a) / measure if measure > 0 else 1.0
+            self._move = self._move[:7] + (t, target)
+            self.q = [q0[i] + s * delta[i] for i in range(6)]
+        elif mode in ("speedl", "speedj"):
+            kind, cur, goal, a = self._speed
+            err = [g - c for g, c in zip(goal, cur)]
+            if kind == "l":
+                mag = math.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+                if mag < 1e-12:
+                    mag = math.sqrt(err[3] ** 2 + err[4] ** 2 + err[5] ** 2)
+            else:
+                mag = max(abs(e) for e in err)
+            k = 1.0 if mag <= a * dt else a * dt / mag
+            cur = [c + k * e for c, e in zip(cur, err)]
+            self._speed = (kind, cur, goal, a)
+            if kind == "l":
+                p = self.pose
+                w = cur[3:]
+                dq = rotvec_to_quat(w[0] * dt, w[1] * dt, w[2] * dt)
+                qn = _qmul(dq, self._quat)
+                pose = (p[0] + cur[0] * dt, p[1] + cur[1] * dt, p[2] + cur[2] * dt) + quat_to_rotvec(*qn)
+                self.q = self.kin.inverse(pose, self.q)
+            else:
+                self.q = [qi + v * dt for qi, v in zip(self.q, cur)]
+        elif mode == "stopping":
+            qd0, T, t = self._stop
+            # v(t) = qd0 (1 - t / T): integrate it exactly over [t, min(t + dt, T)]
+            t1 = min(t + dt, T)
+            f = (t1 - t) - (t1 * t1 - t * t) / (2.0 * T)
+            self.q = [qi + v * f for qi, v in zip(self.q, qd0)]
+            t += dt
+            if t >= T:
+                self.qd = [0.0] * 6
+                self._stop = None
+                self.mode = "idle"
+                self._set_poses(q_old)
+                self.qd = [0.0] * 6
+                self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
+                return
+            self._stop = (qd0, T, t)
+        elif mode == "teach":
+            if self._hand is None:
+                if any(self.qd):
+                    self.qd = [0.0] * 6
+                    self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
+                return
+            self.q, self._hand = self._hand, None
+        self.q_set = self.q
+        self._set_poses(q_old)
+
+    def _finish_move(self, q, q_old):
+        self.q = self.q_set = q
+        self._set_poses(q_old)
+        self.mode = "idle"
+        self.moves_done += 1
+
+    def _set_poses(self, q_old, set_point=False):
+        dt = self.dt
+        self.qd = [(b - a) / dt for a, b in zip(q_old, self.q)]
+        pose = self.kin.forward(self.q)
+        qt = rotvec_to_quat(*pose[3:])
+        lin = tuple((b - a) / dt for a, b in zip(self.pose[:3], pose[:3]))
+        ang = tuple(w / dt for w in _quat_delta_rotvec(qt, self._quat))
+        self.pose, self._quat, self.tcp_speed = pose, qt, lin + ang
+        if set_point:
+            pose_s = self.kin.forward(self.q_set)
+            qs = rotvec_to_quat(*pose_s[3:])
+            lin = tuple((b - a) / dt for a, b in zip(self.pose_set[:3], pose_s[:3]))
+            ang = tuple(w / dt for w in _quat_delta_rotvec(qs, self._quat_set))
+            self.pose_set, self._quat_set, self.tcp_speed_set = pose_s, qs, lin + ang
+        else:
+            self.qd_set = self.qd
+            self.pose_set, self._quat_set, self.tcp_speed_set = pose, qt, self.tcp_speed
+
+
+def _qmul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)

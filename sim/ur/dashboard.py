@@ -1,0 +1,153 @@
+"""The dashboard server's command language (port 29999): one text line in, one line out.
+
+Replies are the ones a PolyScope 5 controller gives, so the ``ur_rtde`` dashboard client's
+checks pass (``stop`` -> ``Stopped``, ``unlock protective stop`` -> ``Protective stop
+releasing``, ``PolyscopeVersion`` with a dotted version, a digits-only serial number, ...).
+
+Hidden ``sim ...`` commands (not on a real controller) inject faults and read the servo record
+when the simulator runs as a separate process::
+
+    sim protective stop | sim emergency stop | sim release emergency stop
+    sim drop connections [REFUSE_SECONDS] | sim stop answering [SECONDS] | sim latency SECONDS
+    sim record count | sim record clear | sim record save PATH.npz | sim state
+"""
+
+from __future__ import annotations
+
+ROBOT_MODES = {-1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING",
+               3: "POWER_OFF", 4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING",
+               8: "UPDATING_FIRMWARE"}
+SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY", 5: "SAFEGUARD_STOP",
+                6: "SYSTEM_EMERGENCY_STOP", 7: "ROBOT_EMERGENCY_STOP", 8: "VIOLATION", 9: "FAULT"}
+
+BANNER = "Connected: Universal Robots Dashboard Server"
+
+__all__ = ["BANNER", "handle", "ROBOT_MODES", "SAFETY_MODES"]
+
+
+def handle(sim, line):
+    """Answer one dashboard command.
+
+    Parameters
+    ----------
+    sim : URSimulator
+    line : str
+        The command without its line end.
+
+    Returns
+    -------
+    (str, bool)
+        The reply line (without ``\\n``) and whether to close the connection after it.
+    """
+    raw = line.strip()
+    cmd = raw.lower()
+    if cmd == "quit":
+        return "Disconnected", True
+    if cmd == "polyscopeversion":
+        return f"URSoftware {sim.version_string} (Dec 06 2021)", False
+    if cmd == "version":
+        return f"Version: {sim.version_string}", False
+    if cmd == "get serial number":
+        return sim.serial_number, False
+    if cmd == "get robot model":
+        return sim.model.upper().rstrip("E"), False
+    if cmd == "is in remote control":
+        return "true" if sim.remote_control else "false", False
+    if cmd == "running":
+        return f"Program running: {'true' if sim.program_running else 'false'}", False
+    if cmd == "programstate":
+        name = sim.program_name or "<unnamed>"
+        return f"{'PLAYING' if sim.program_running else 'STOPPED'} {name}", False
+    if cmd == "robotmode":
+        return f"Robotmode: {ROBOT_MODES.get(sim.robot_mode, 'UNKNOWN')}", False
+    if cmd == "safetymode":
+        return f"Safetymode: {SAFETY_MODES.get(sim.safety_mode, 'UNKNOWN')}", False
+    if cmd == "safetystatus":
+        return f"Safetystatus: {SAFETY_MODES.get(sim.safety_mode, 'UNKNOWN')}", False
+    if cmd == "stop":
+        sim.stop_program("dashboard: stop")
+        return "Stopped", False
+    if cmd == "play":
+        return "Failed to execute: play", False
+    if cmd == "pause":
+        return "Failed to execute: pause", False
+    if cmd == "power on":
+        return ("Powering on" if sim.power_on() else "Failed to execute: power on"), False
+    if cmd == "power off":
+        sim.power_off()
+        return "Powering off", False
+    if cmd == "brake release":
+        return ("Brake releasing" if sim.brake_release() else "Failed to execute: brake release"), False
+    if cmd == "unlock protective stop":
+        ok, msg = sim.unlock_protective_stop()
+        return ("Protective stop releasing" if ok else msg), False
+    if cmd == "close popup":
+        return "closing popup", False
+    if cmd == "close safety popup":
+        return "closing safety popup", False
+    if cmd == "restart safety":
+        return "Restarting safety", False
+    if cmd == "get loaded program":
+        return "No program loaded", False
+    if cmd == "isprogramsaved":
+        return "false <unnamed>", False
+    if cmd == "shutdown":
+        return "Shutting down", True
+    if cmd.startswith("popup "):
+        return "showing popup", False
+    if cmd.startswith("addtolog "):
+        return "Added log message", False
+    if cmd.startswith("load "):
+        return f"File not found: {raw[5:].strip()}", False
+    if cmd.startswith("setuserrole "):
+        return f"Setting user role: {raw[12:].strip()}", False
+    if cmd.startswith("sim "):
+        return _hidden(sim, raw[4:].strip()), False
+    return f"could not understand: '{raw}'", False
+
+
+def _number(text, default=None):
+    if not text:
+        return default
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"expected a number of seconds, got {text!r}") from None
+
+
+def _hidden(sim, rest):
+    words = rest.split()
+    low = [w.lower() for w in words]
+    try:
+        if low[:2] == ["protective", "stop"]:
+            sim.protective_stop("dashboard: sim protective stop")
+            return "Protective stop triggered"
+        if low[:2] == ["emergency", "stop"]:
+            sim.emergency_stop()
+            return "Emergency stop triggered"
+        if low[:3] == ["release", "emergency", "stop"]:
+            sim.release_emergency_stop()
+            return "Emergency stop released"
+        if low[:2] == ["drop", "connections"]:
+            sim.drop_connections(refuse_for=_number(words[2] if len(words) > 2 else "", 0.0), wait=False)
+            return "Dropping all connections"
+        if low[:2] == ["stop", "answering"]:
+            sim.stop_answering(_number(words[2] if len(words) > 2 else "", None))
+            return "Stopped answering"
+        if low[:1] == ["latency"] and len(words) == 2:
+            sim.latency_spike(_number(words[1]))
+            return "Latency spike"
+        if low[:2] == ["record", "count"]:
+            return str(len(sim.servo_targets()))
+        if low[:2] == ["record", "clear"]:
+            sim.clear_record()
+            return "Record cleared"
+        if low[:2] == ["record", "save"] and len(words) == 3:
+            n = sim.save_record(words[2])
+            return f"Record saved: {n} targets"
+        if low[:1] == ["state"]:
+            return (f"runtime_state {sim.runtime_state} robot_mode {sim.robot_mode} "
+                    f"safety_mode {sim.safety_mode} pose {list(sim.actual_pose())}")
+    except (ValueError, OSError) as e:
+        return f"sim: {e}"
+    return f"could not understand: 'sim {rest}'"
