@@ -38,6 +38,18 @@ def best_of(fn, repeat=5):
     return best, out
 
 
+def race(fns, repeat=15):
+    """Best times of several functions measured in alternation, so load bursts hit all alike."""
+    best = {k: math.inf for k in fns}
+    out = {}
+    for _ in range(repeat):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            out[k] = f()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best, out
+
+
 def key_poses(n, seed=0):
     """n key poses on a smooth closed path over a table, tool down, tilting and turning."""
     u = np.linspace(0.0, 2 * math.pi, n)
@@ -91,13 +103,21 @@ def main():
     ours = FrameSpline.interpolate(tk, P, R, 5)
     ref_rot = RotationSpline(tk, Rotation.from_matrix(R))
     ref_pos = make_interp_spline(tk, P, k=5, bc_type=([(1, np.zeros(3)), (2, np.zeros(3))],) * 2)
-    t_ours, (Po, Co) = best_of(lambda: ours.frames(ts), repeat=7)
-    t_ref, (Pr, Rr) = best_of(lambda: (ref_pos(ts), ref_rot(ts).as_matrix()), repeat=7)
-    t_svd, _ = best_of(lambda: so3._svd_nearest(ours.pseudo(ts)[1]), repeat=7)
+    times, outs = race({
+        "ours": lambda: ours.frames(ts),
+        "ref": lambda: (ref_pos(ts), ref_rot(ts).as_matrix()),
+        "ref_rot": lambda: ref_rot(ts).as_matrix(),
+        "pseudo": lambda: ours.pseudo(ts),
+    })
+    t_ours, t_ref, t_rot, t_pseudo = times["ours"], times["ref"], times["ref_rot"], times["pseudo"]
+    (Po, Co), (Pr, Rr) = outs["ours"], outs["ref"]
+    t_svd, _ = best_of(lambda: so3._svd_nearest(ours.pseudo(ts)[1]), repeat=3)
     dev = np.degrees(so3.angle_between(Co, Rr).max())
     orth = np.abs(np.swapaxes(Co, 1, 2) @ Co - np.eye(3)).max()
     print(f"sample 30000 exact frames: ours {1e3 * t_ours:.2f} ms, scipy RotationSpline + "
           f"make_interp_spline {1e3 * t_ref:.2f} ms -> ratio {t_ref / t_ours:.2f}x (target >= 2x)")
+    print(f"  vs RotationSpline alone (rotations only): {1e3 * t_rot:.2f} ms -> ratio {t_rot / t_ours:.2f}x; "
+          f"ours = pseudo frames {1e3 * t_pseudo:.2f} ms + projection {1e3 * (t_ours - t_pseudo):.2f} ms")
     print(f"  (same pseudo frames projected by SVD: {1e3 * t_svd:.2f} ms; max|C^T C - I| "
           f"{orth:.1e}; ours vs RotationSpline differ by at most {dev:.3f} deg: two different "
           "interpolants of the same key poses)")

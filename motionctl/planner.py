@@ -17,8 +17,9 @@ Steps (method.md §2-§3, §5):
    the projected frame turns at the pseudo frame's rate to within 8%, the Newton projection
    converges in 2-3 steps, and the peaks the time law sees are the ones streamed. ε alone
    allows det B down to 0.92³ = 0.78; ``det B >= 0.9`` also rules out one axis collapsing while
-   the others stay orthonormal. Measured on the example programs, the thresholds are met with
-   key orientations up to about 10-15 degrees apart, and both quantities shrink like h^(k+1)
+   the others stay orthonormal. Measured for a steady turn about one axis, the thresholds hold
+   with key orientations up to about 20 degrees apart (two poses theta apart: defect exactly
+   sin^2(theta/2), 0.067 at 30 degrees), and both quantities shrink like h^(k+1)
    (paper eq. 8) when key poses are added, so a violation is repaired by inserting key poses
    on the geodesic (``so3.geodesic`` for the rotation, linear for the position, times at the
    midpoint) between the offending neighbours, round after round, until the thresholds hold;
@@ -257,10 +258,13 @@ def plan(program: Program, *, fit_limits: bool = False, insert: bool = True) -> 
     if program.mode == "interpolate":
         spline, tau, P, R, src = _interpolate(program, tau, P, R, insert, name)
     else:
-        spline = FrameSpline.approximate(tau, P, R, program.degree,
-                                         position_tol=program.position_tol_si,
-                                         angle_tol=program.angle_tol_si,
-                                         max_defect=MAX_DEFECT, min_det=MIN_DET)
+        try:
+            spline = FrameSpline.approximate(tau, P, R, program.degree,
+                                             position_tol=program.position_tol_si,
+                                             angle_tol=program.angle_tol_si,
+                                             max_defect=MAX_DEFECT, min_det=MIN_DET)
+        except PlanningError as e:
+            raise PlanningError(f"{name}: {e}") from None
         src = np.arange(n, dtype=float)
 
     check = check_limits(spline, limits, SAMPLES_PER_SPAN)

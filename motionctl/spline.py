@@ -135,6 +135,7 @@ class FrameSpline:
         self._d1 = bspline.derivative(1)
         self._d2 = bspline.derivative(2)
         self._pp = None
+        self._pp_rowmajor = None
         self._n_pieces = max(1, len(self.breakpoints) - 1)
         self.key_times = None if key_times is None else np.asarray(key_times, dtype=float)
         self.position_error = position_error
@@ -337,18 +338,29 @@ class FrameSpline:
             self._pp = (x[keep], np.ascontiguousarray(c[:, keep, :].transpose(1, 0, 2)))
         return self._pp
 
-    def _grouped(self, t):
+    def _grouped(self, t, rowmajor=False):
         """Many times at once: the samples of each piece as one small matrix product
         (powers of the local time) @ (its coefficients). 2-3x faster than ``BSpline.__call__``
         when there are many samples per piece (dense sampling for the loop or plots)."""
         starts, C = self._pieces()
+        if rowmajor:  # columns (p, B row-major) instead of (p, ex, ey, ez)
+            if self._pp_rowmajor is None:
+                perm = [0, 1, 2] + [3 + 3 * (r % 3) + r // 3 for r in range(9)]
+                self._pp_rowmajor = np.ascontiguousarray(C[:, :, perm])
+            C = self._pp_rowmajor
         idx = np.searchsorted(starts, t, side="right") - 1
         np.clip(idx, 0, len(starts) - 1, out=idx)
         order = None
         if len(idx) > 1 and np.any(idx[1:] < idx[:-1]):
             order = np.argsort(idx, kind="stable")
             t, idx = t[order], idx[order]
-        powers = np.vander(t - starts[idx], self.degree + 1)
+        d = t - starts[idx]
+        k = self.degree
+        powers = np.empty((len(t), k + 1))   # d^k .. d^0 (np.vander is 3x slower)
+        powers[:, k] = 1.0
+        powers[:, k - 1] = d
+        for j in range(k - 2, -1, -1):
+            np.multiply(powers[:, j + 1], d, out=powers[:, j])
         out = np.empty((len(t), 12))
         bounds = np.searchsorted(idx, np.arange(idx[0], idx[-1] + 2))
         for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]), start=idx[0]):
@@ -362,6 +374,10 @@ class FrameSpline:
 
     def pseudo(self, t):
         """Raw pseudo frames ``(D(t), B(t))`` (eq. 3-4): shapes (..., 3) and (..., 3, 3)."""
+        t = self._clamp(t)
+        if t.ndim == 1 and len(t) >= _GROUPED_MIN * self._n_pieces:
+            out = self._grouped(t, rowmajor=True)   # B comes out row-major: no transpose copy
+            return out[:, :3], np.ascontiguousarray(out[:, 3:]).reshape(-1, 3, 3)
         return unpack(self(t))
 
     def frames(self, t):

@@ -220,3 +220,21 @@ def test_degree_3_and_centripetal_plan_too():
         traj = plan(prog.replace(**kw))
         assert traj.spline.degree == kw.get("degree", 5)
         assert max(dense_ratios(traj, 8001).values()) <= 1.0
+
+
+def test_sampled_output_and_plot(planned, tmp_path):
+    from motionctl.report import plot, write_samples
+    traj = planned["flip_180"]
+    out = tmp_path / "flip.csv"
+    write_samples(traj, out, rate_hz=100.0)
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert out.read_text().splitlines()[0] == "t,x,y,z,rx,ry,rz"
+    assert data[0, 0] == 0.0 and math.isclose(data[-1, 0], traj.duration)
+    dt = np.diff(data[:, 0])
+    assert np.all(dt > 0) and np.allclose(dt[:-1], 0.01) and dt[-1] <= 0.01 + 1e-9
+    assert np.allclose(data[0, 1:], traj.start_pose(), atol=1e-8)
+    assert np.linalg.norm(np.diff(data[:, 4:], axis=0), axis=1).max() < 0.1  # continuous rotvec
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "flip.png"
+    plot(traj, png)
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -155,6 +155,9 @@ def test_evaluator_and_grouped_evaluation_match_scipy(k):
     # many samples per piece go through the grouped path, in any order
     many = np.random.default_rng(1).permutation(np.linspace(t[0], t[-1], 24 * 9 + 5))
     assert np.abs(spl(many) - spl._bs(many)).max() < 1e-12
+    Pg, Bg = spl.pseudo(many)
+    Pr, Br = unpack(spl._bs(many))
+    assert np.abs(Pg - Pr).max() < 1e-12 and np.abs(Bg - Br).max() < 1e-12
 
 
 def _demo(N=300, noise_p=2e-4, noise_a=math.radians(0.1), seed=0):
