@@ -184,6 +184,13 @@ def test_approximation_meets_tolerances_with_few_control_points(k):
     fewer = FrameSpline(_lsq_tied(t, pack(P, R), k, spl.n_control - 1, (k + 1) // 2))
     Pf, Cf = fewer.frames(t)
     assert (np.linalg.norm(Pf - P, axis=1).max() > ptol) or (so3.angle_between(Cf, R).max() > atol)
+    # least squares: the residual is orthogonal to every (tied) basis function
+    from scipy.interpolate import BSpline
+    m = (k + 1) // 2
+    A = BSpline.design_matrix(t, spl.knots, k).toarray()
+    Ar = np.hstack([A[:, :m].sum(1, keepdims=True), A[:, m:-m], A[:, -m:].sum(1, keepdims=True)])
+    resid = pack(P, R) - spl(t)
+    assert np.abs(Ar.T @ resid).max() < 1e-10
     # rest to rest, like interpolation
     assert np.abs(spl(np.array([t[0], t[-1]]), 1)).max() < 1e-10
     if k == 5:
