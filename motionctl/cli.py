@@ -5,6 +5,7 @@
     motionctl plan PROGRAM [--fit-limits] [--no-insert]
     motionctl simulate [PROGRAM] [--plot FILE.png] [--log FILE.npz] [--csv FILE.csv]
     motionctl play PROGRAM --robot NAME [--host H] [--port P] [--option k=v ...] [--move-to-start]
+                   [--realtime-priority N]
     motionctl teach --robot NAME --out PROGRAM.toml [--every S] [--demo --rate HZ]
     motionctl inspect LOG.npz [--plot FILE.png]
 
@@ -153,7 +154,8 @@ def cmd_play(args) -> int:
     loop = None
     try:
         with driver as robot:
-            loop = ControlLoop(traj, robot, RealClock(), log_path=args.log, csv_path=args.csv,
+            loop = ControlLoop(traj, robot, RealClock(priority=args.realtime_priority),
+                               log_path=args.log, csv_path=args.csv,
                                move_to_start=args.move_to_start, progress=bar)
             loop.run()
     finally:
@@ -260,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     logging(sp)
     sp.add_argument("--move-to-start", action="store_true",
                     help="move the arm to the start pose first (slowly) if it is not there")
+    sp.add_argument("--realtime-priority", type=int, metavar="N",
+                    help="stream at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     sp.set_defaults(func=cmd_play)
 
     sp = sub.add_parser("teach", help="record key poses (freedrive) or a demonstration into a program")

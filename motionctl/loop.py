@@ -259,11 +259,19 @@ class ControlLoop:
             gc.collect()
             gc_enabled = gc.isenabled()
             gc.disable()
+            begin = getattr(self.clock, "begin", None)
+            if begin is not None:
+                begin()
             try:
                 self._stream()
             finally:
+                end = getattr(self.clock, "end", None)
+                if end is not None:
+                    end()
                 if gc_enabled:
                     gc.enable()
+                if getattr(self.clock, "priority_error", None):
+                    self.log.meta.update(priority_error=self.clock.priority_error)
             status = "completed"
         except KeyboardInterrupt as e:
             error, status = e, "interrupted"

@@ -152,6 +152,8 @@ class SafetyMonitor:
             step_angle = min(step_angle, margin * limits.max_angular_speed * period)
         self.max_step, self.max_step_angle = step, step_angle
         self.following = following
+        # angle <= a  <=>  |q1 . q2| >= cos(a / 2): no acos in the cycle
+        self._follow_cos = None if following is None else math.cos(0.5 * min(math.pi, following[1]))
         self._scaled = {}
         self._lim1 = self._step_limits(1)
         self.reset(None)
@@ -244,7 +246,8 @@ class SafetyMonitor:
         d2 = dx * dx + dy * dy + dz * dz
         if not d2 <= lim[0] * lim[0]:
             raise LimitViolation(cycle, t, "following error translation", math.sqrt(d2), float(lim[0]), "m", stage=self.stage)
-        a = _angle(q, rotvec_quat(arx, ary, arz))
-        if not a <= lim[1]:
-            raise LimitViolation(cycle, t, "following error rotation", a, float(lim[1]), "rad", stage=self.stage)
+        qa = rotvec_quat(arx, ary, arz)
+        if not abs(q[0] * qa[0] + q[1] * qa[1] + q[2] * qa[2] + q[3] * qa[3]) >= self._follow_cos:
+            raise LimitViolation(cycle, t, "following error rotation", _angle(q, qa), float(lim[1]), "rad",
+                                 stage=self.stage)
 

@@ -342,7 +342,8 @@ class MockRobot(Robot):
             self._set_rest(pose[:3], _rv2q(*pose[3:]))
             self._t_last = now
             return np.array(pose)
-        self._advance(now)
+        if now > self._t_last:
+            self._advance(now)
         x = self._x
         rx, ry, rz = _q2rv(x[3], x[4], x[5], x[6])
         return np.array((x[0], x[1], x[2], rx, ry, rz))
@@ -365,7 +366,8 @@ class MockRobot(Robot):
             self._check_state()
             raise RobotError("mock: cannot servo in freedrive")
         now = self.clock.now()
-        self._advance(now)
+        if now > self._t_last:
+            self._advance(now)
         k = self._cycle
         fault = self.faults.get(k)
         if fault is not None and k in self._fired:
