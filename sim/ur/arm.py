@@ -253,6 +253,7 @@ class Arm:
             self.mode = "teach"
         elif self.mode == "teach":
             self._hand = None
+            self.mode = "idle"
             self._halt()
 
     def hand_guide(self, pose):

@@ -828,6 +828,14 @@ class URController:
         except (KeyError, ValueError):
             pass
         try:
+            # read what the client sent: closing with unread bytes would send a reset instead
+            # of a clean end of stream (ur_rtde's receive thread aborts the process on a reset
+            # while it sends its pause request)
+            while conn.sock.recv(65536):
+                pass
+        except OSError:
+            pass
+        try:
             conn.sock.shutdown(socket.SHUT_RDWR)
         except OSError:
             pass
