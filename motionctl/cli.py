@@ -181,10 +181,9 @@ def cmd_teach(args) -> int:
     if args.rate is not None and not args.demo:
         raise MotionError("--rate goes with --demo (the recording rate of a demonstration)")
     demo_rate = (args.rate or 10.0) if args.demo else None
+    output = (lambda *a, **k: None) if args.quiet else print
     with open_driver(args.robot, config, **options) as robot:
-        out = teach(robot, args.out, config_name, every=args.every, demo_rate=demo_rate)
-    if not args.quiet:
-        print(f"wrote {out if out is not None else args.out}")
+        teach(robot, args.out, config_name, every=args.every, demo_rate=demo_rate, output=output)
     return 0
 
 

@@ -165,6 +165,8 @@ class TimingStats:
 
     def __str__(self):
         us, ms = 1e6, 1e3
+        if self.cycles == 0:
+            return "timing: no cycles ran"
         return (f"timing: {self.cycles} cycles, mean rate {self.mean_rate:.3f} Hz "
                 f"(nominal {1 / self.period:.6g} Hz)\n"
                 f"  compute (sample+project+checks): p50 {self.compute_p50 * us:.1f} us, "
@@ -211,6 +213,8 @@ class TrackingStats:
         return cls(float(e.max()), float(e.mean()), float(ang.max()), float(ang.mean()), lag, resid)
 
     def __str__(self):
+        if not math.isfinite(self.max_error):
+            return "tracking: no cycles with an actual pose"
         s = (f"tracking: position error max {self.max_error * 1e3:.3f} mm, mean {self.mean_error * 1e3:.3f} mm; "
              f"rotation error max {math.degrees(self.max_angle):.3f} deg, mean {math.degrees(self.mean_angle):.3f} deg")
         if self.lag is not None:

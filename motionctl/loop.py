@@ -79,7 +79,7 @@ class RunResult:
     def __str__(self):
         head = (f"run: {self.status}, {self.cycles} cycles over {self.duration:.3f} s of trajectory, "
                 f"{'virtual' if self.virtual else 'real'} clock, {self.wall_time:.3f} s wall")
-        if self.virtual:
+        if self.virtual and self.cycles and self.wall_time > 0:
             head += f" ({self.realtime_factor:.0f}x real time)"
         if self.error is not None:
             head += f"\n  stopped by: {type(self.error).__name__}: {self.error}"
@@ -151,11 +151,11 @@ class ControlLoop:
             raise ValueError(f"trajectory duration must be a finite number >= 0, got {self.duration!r}")
         # slots 0..N: the last samples t = duration exactly (the end pose, at rest)
         self.n_slots = int(math.ceil(self.duration / self.period - 1e-9)) + 1
-        if following == "auto":
-            following = self._auto_following()
-        self.following = following
+        self._following = following
+        self.following = self._auto_following() if following == "auto" else following
         self.margin = float(margin)
-        self.monitor = SafetyMonitor(self.config, self.limits, self.period, margin=margin, following=following)
+        self.monitor = SafetyMonitor(self.config, self.limits, self.period, margin=margin,
+                                     following=self.following)
 
     # -- preparation ------------------------------------------------------------------------------
     def _servo_lag(self):
@@ -249,6 +249,9 @@ class ControlLoop:
                 setter = getattr(self.robot, "set_servo_parameters", None)
                 if setter is not None:
                     setter(lookahead_time=la, gain=g)
+                    if self._following == "auto":      # the lag changed with the servo parameters
+                        self.following = self._auto_following()
+                        self.monitor.set_following(self.following)
                 self.log.meta.update(servo_override=setter is not None)
             if self.precheck:
                 self._dry_run()

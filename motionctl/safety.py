@@ -151,12 +151,18 @@ class SafetyMonitor:
         if limits is not None and limits.max_angular_speed:
             step_angle = min(step_angle, margin * limits.max_angular_speed * period)
         self.max_step, self.max_step_angle = step, step_angle
-        self.following = following
-        # angle <= a  <=>  |q1 . q2| >= cos(a / 2): no acos in the cycle
-        self._follow_cos = None if following is None else math.cos(0.5 * min(math.pi, following[1]))
+        self.set_following(following)
         self._scaled = {}
         self._lim1 = self._step_limits(1)
         self.reset(None)
+
+    def set_following(self, following):
+        """Set (or with ``None`` disable) the following-error bound ``(m, rad)``."""
+        if following is not None:
+            following = (float(following[0]), float(following[1]))
+        self.following = following
+        # angle <= a  <=>  |q1 . q2| >= cos(a / 2): no acos in the cycle
+        self._follow_cos = None if following is None else math.cos(0.5 * min(math.pi, following[1]))
 
     def reset(self, pose=None):
         """Forget the previous target (``pose``: the one the first step is measured from)."""
@@ -245,9 +251,10 @@ class SafetyMonitor:
         dx, dy, dz = ax - pose[0], ay - pose[1], az - pose[2]
         d2 = dx * dx + dy * dy + dz * dz
         if not d2 <= lim[0] * lim[0]:
-            raise LimitViolation(cycle, t, "following error translation", math.sqrt(d2), float(lim[0]), "m", stage=self.stage)
+            raise LimitViolation(cycle, t, "following error translation", math.sqrt(d2), lim[0], "m",
+                                 stage=self.stage)
         qa = rotvec_quat(arx, ary, arz)
         if not abs(q[0] * qa[0] + q[1] * qa[1] + q[2] * qa[2] + q[3] * qa[3]) >= self._follow_cos:
-            raise LimitViolation(cycle, t, "following error rotation", _angle(q, qa), float(lim[1]), "rad",
+            raise LimitViolation(cycle, t, "following error rotation", _angle(q, qa), lim[1], "rad",
                                  stage=self.stage)
 

@@ -1,8 +1,9 @@
 """The ``motionctl`` command: plan, simulate, play (mock, real clock), inspect, errors."""
 
+import os
 import subprocess
 import sys
-import textwrap
+import threading
 
 import numpy as np
 import pytest
@@ -170,3 +171,26 @@ def test_inspect_a_saved_log(capsys, tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     assert main(["inspect", str(tmp_path / "junk.npz")]) == 1
     assert "not a motionctl run log" in one_error_line(capsys.readouterr().err)
+
+
+def test_teach_a_demonstration_from_the_mock_in_freedrive(capsys, monkeypatch, tmp_path):
+    """teach --robot mock: the mock's circling hand guides it; q on stdin after 0.4 s stops."""
+    r, w = os.pipe()
+    monkeypatch.setattr(sys, "stdin", os.fdopen(r))
+    timer = threading.Timer(0.4, lambda: (os.write(w, b"q\n"), os.close(w)))
+    timer.start()
+    out = tmp_path / "taught.toml"
+    try:
+        code = main(["teach", "--robot", "mock", "--option", "guide=circle", "--out", str(out),
+                     "--demo", "--rate", "50"])
+    finally:
+        timer.join(5)
+        sys.stdin.close()
+    assert code == 0
+    assert "samples to" in capsys.readouterr().out
+    from motionctl.program import load_program
+    prog = load_program(out)
+    assert prog.mode == "approximate" and prog.robot == "ur5e" and 10 <= len(prog.waypoints) <= 40
+    assert main(["-q", "simulate", str(out)]) == 0          # and the taught motion plays back
+    assert main(["teach", "--robot", "mock", "--out", str(out), "--rate", "5"]) == 1
+    assert "--rate goes with --demo" in one_error_line(capsys.readouterr().err)
