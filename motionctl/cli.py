@@ -17,6 +17,7 @@ the arm was stopped and the log written.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 
@@ -145,7 +146,7 @@ def cmd_play(args) -> int:
     if args.host is not None:
         options["host"] = args.host
     if args.port is not None:
-        options["port"] = args.port
+        options["port"] = _value(args.port)
     if args.robot == "mock":
         # The mock has no place of its own: it stands at the program's start unless told otherwise.
         options.setdefault("pose", [float(v) for v in traj.start_pose()])
@@ -177,7 +178,7 @@ def cmd_teach(args) -> int:
     if args.host is not None:
         options["host"] = args.host
     if args.port is not None:
-        options["port"] = args.port
+        options["port"] = _value(args.port)
     if args.rate is not None and not args.demo:
         raise MotionError("--rate goes with --demo (the recording rate of a demonstration)")
     demo_rate = (args.rate or 10.0) if args.demo else None
@@ -216,6 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
     loud.add_argument("-v", "--verbose", action="store_true",
                       help="print more (the preflight report; a traceback with an error)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    # -q / -v are also accepted after the subcommand (SUPPRESS: absent there keeps the global)
+    common = argparse.ArgumentParser(add_help=False)
+    loud = common.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="print only errors")
+    loud.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="print more")
 
     def planning(sp):
         sp.add_argument("--fit-limits", action="store_true",
@@ -235,12 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="driver option (repeatable), e.g. fault=protective_stop@120 for the mock")
 
-    sp = sub.add_parser("plan", help="plan a program and print the preflight report")
+    sp = sub.add_parser("plan", parents=[common], help="plan a program and print the preflight report")
     sp.add_argument("program", metavar="PROGRAM", help="program file (.toml)")
     planning(sp)
     sp.set_defaults(func=cmd_plan)
 
-    sp = sub.add_parser("simulate", help="run a program offline on a virtual clock against the mock arm")
+    sp = sub.add_parser("simulate", parents=[common], help="run a program offline on a virtual clock against the mock arm")
     sp.add_argument("program", nargs="?", metavar="PROGRAM",
                     help="program file (default: configs/programs/pick_and_place.toml)")
     planning(sp)
@@ -254,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="move the arm to the start pose first if it is not there")
     sp.set_defaults(func=cmd_simulate)
 
-    sp = sub.add_parser("play", help="stream a program in real time to an arm")
+    sp = sub.add_parser("play", parents=[common], help="stream a program in real time to an arm")
     sp.add_argument("program", metavar="PROGRAM", help="program file (.toml)")
     driver(sp)
     planning(sp)
@@ -265,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="stream at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     sp.set_defaults(func=cmd_play)
 
-    sp = sub.add_parser("teach", help="record key poses (freedrive) or a demonstration into a program")
+    sp = sub.add_parser("teach", parents=[common], help="record key poses (freedrive) or a demonstration into a program")
     driver(sp)
     sp.add_argument("--config", metavar="ROBOT",
                     help="robot config the program names (default per driver: ur5e, mycobot280)")
@@ -276,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--rate", type=float, metavar="HZ", help="demonstration recording rate (default 10)")
     sp.set_defaults(func=cmd_teach)
 
-    sp = sub.add_parser("inspect", help="print the timing and tracking report of a saved run log")
+    sp = sub.add_parser("inspect", parents=[common], help="print the timing and tracking report of a saved run log")
     sp.add_argument("log_file", metavar="LOG.npz")
     sp.add_argument("--plot", metavar="FILE.png", help="draw the run")
     sp.set_defaults(func=cmd_inspect)
@@ -296,6 +302,11 @@ def main(argv=None) -> int:
         if args.verbose:
             traceback.print_exc()
         print(f"motionctl: error: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        # the reader went away (| head): no message; keep Python's exit-time flush quiet too
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
         return 1
     except OSError as e:
         if args.verbose:

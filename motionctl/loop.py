@@ -353,6 +353,8 @@ class ControlLoop:
                 if k >= pnext:
                     progress(min(1.0, k / N) if N else 1.0, t)
                     pnext = k + pstep
+            if progress is not None:
+                progress(1.0, T)              # the bar ends full even if skipping passed its slot
         finally:
             self._wall = perf() - wall0
 

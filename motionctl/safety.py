@@ -221,10 +221,12 @@ class SafetyMonitor:
             dx, dy, dz = px - prev[0], py - prev[1], pz - prev[2]
             d2 = dx * dx + dy * dy + dz * dz
             if d2 > lim[1]:
-                raise LimitViolation(cycle, t, "step translation", math.sqrt(d2), lim[0], "m", stage=self.stage)
+                raise LimitViolation(cycle, t, "step translation", math.sqrt(d2), lim[0], "m",
+                                     stage=self.stage)
             dot = abs(q[0] * prev[3] + q[1] * prev[4] + q[2] * prev[5] + q[3] * prev[6])
             if dot < lim[3]:
-                raise LimitViolation(cycle, t, "step rotation", 2.0 * math.acos(min(1.0, dot)), lim[2], "rad", stage=self.stage)
+                raise LimitViolation(cycle, t, "step rotation", 2.0 * math.acos(min(1.0, dot)), lim[2], "rad",
+                                     stage=self.stage)
         self._prev = (px, py, pz) + q
         return q
 

@@ -1,7 +1,6 @@
 """The streaming loop against the mock arm: cycle timing, targets, exits, faults, start pose, log."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -15,9 +15,10 @@ hold)::
 integrated exactly over each interval (no step-size error, so a stalled reply or a jitter in
 the period is simulated correctly). Following a ramp, the actual pose lags the command by
 ``lookahead_time + 1 / gain`` seconds, plus half a period for holding each target: 0.03 s and
-gain 300 at 500 Hz give 34.3 ms, the 34 ms (17 cycles at 2 ms) UR users measure. Position is filtered per coordinate; orientation by the same update on
-the unit quaternion (sign-aligned, renormalized), which equals the geodesic filter to first
-order in the per-cycle rotation.
+gain 300 at 500 Hz give 34.3 ms, the 34 ms (17 cycles at 2 ms) UR users measure. Position is
+filtered per coordinate; orientation by the same update on the unit quaternion (sign-aligned,
+renormalized), which equals the geodesic filter to first order in the per-cycle rotation.
+Faults fire once each (a stream restarted after a protective stop goes on).
 
 Faults
 ------
