@@ -236,25 +236,25 @@ class URKinematics:
         asn = math.asin(max(-1.0, min(1.0, d4 / rho)))
         for q1 in (phi + asn, phi + math.pi - asn):
             s1, c1 = math.sin(q1), math.cos(q1)
-            # z row of A1^-1 T: cos q5 = (px s1 - py c1 - d4) / d6
-            c5 = (px * s1 - py * c1 - d4) / d6
-            if abs(c5) > 1.0 + 1e-12:
-                continue
-            c5 = max(-1.0, min(1.0, c5))
-            q5a = math.acos(c5)
-            for q5 in (q5a, -q5a):
-                s5 = math.sin(q5)
-                if abs(s5) < 1e-10:
+            # z row of the rotation of A1^-1 T = (s5 c6, -s5 s6, c5); from the rotation rather
+            # than from acos of the position, so q5 near 0 (the wrist singularity) stays exact
+            A = s1 * r00 - c1 * r10
+            B = s1 * r01 - c1 * r11
+            c5 = s1 * r02 - c1 * r12
+            s5m = math.hypot(A, B)
+            for s5 in (s5m, -s5m):
+                q5 = math.atan2(s5, c5)
+                if s5m < 1e-12:
                     q6 = q6_default
                 else:
-                    q6 = math.atan2(-(s1 * r01 - c1 * r11) / s5, (s1 * r00 - c1 * r10) / s5)
+                    q6 = math.atan2(-B / s5, A / s5)
                 A1 = _dh(q1, 0.0, d1, ca[0], sa[0])
                 A5 = _dh(q5, 0.0, d5, ca[4], sa[4])
                 A6 = _dh(q6, 0.0, d6, ca[5], sa[5])
                 T14 = _mul(_mul(_inv(A1), T), _inv(_mul(A5, A6)))
                 x, y = T14[3], T14[7]
                 c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-                if abs(c3) > 1.0 + 1e-12:
+                if abs(c3) > 1.0 + 1e-8:   # a little over 1: the arm at full stretch, rounded
                     continue
                 c3 = max(-1.0, min(1.0, c3))
                 q3a = math.acos(c3)

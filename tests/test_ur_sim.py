@@ -1,0 +1,411 @@
+"""The simulated UR controller against the unmodified ur_rtde client (RTDE, dashboard, script).
+
+One simulator per module on 127.0.0.21 (the upper-range test has its own on 127.0.0.26, the
+command-line test 127.0.0.27); every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from motionctl import so3
+from motionctl.config import load_robot
+from sim.ur import rtde
+from sim.ur.kinematics import URKinematics, rotvec_to_matrix
+from sim.ur.server import URSimulator
+
+rtde_control = pytest.importorskip("rtde_control")
+rtde_receive = pytest.importorskip("rtde_receive")
+dashboard_client = pytest.importorskip("dashboard_client")
+
+HOST = "127.0.0.21"
+KIN = URKinematics.from_config(load_robot("ur5e"))
+
+
+# --------------------------------------------------------------------------- pure parts
+
+def test_output_recipe_packs_what_was_asked_in_order():
+    names = ["timestamp", "actual_q", "runtime_state", "actual_digital_input_bits", "joint_mode",
+             "actual_tool_accelerometer", "output_int_register_24"]
+    r = rtde.OutputRecipe(3, names, 500.0, (5, 11, 1, 0))
+    vals = {"timestamp": (1.5,), "actual_q": (1, 2, 3, 4, 5, 6), "runtime_state": (2,),
+            "actual_digital_input_bits": (2 ** 40,), "joint_mode": (253,) * 6,
+            "actual_tool_accelerometer": (0.0, 0.0, 9.81), "output_int_register_24": (-7,)}
+    msg = r.pack(vals)
+    size, kind, rid = struct.unpack_from(">HBB", msg)
+    assert (size, kind, rid) == (len(msg), ord("U"), 3)
+    body = struct.unpack_from(">d6dIQ6i3di", msg, 4)
+    assert body == (1.5, 1, 2, 3, 4, 5, 6, 2, 2 ** 40) + (253,) * 6 + (0.0, 0.0, 9.81, -7)
+
+
+def test_variable_tables_follow_the_controller_version():
+    assert rtde.output_type("actual_current_as_torque", (5, 11, 1, 0)) is None
+    assert rtde.output_type("actual_current_as_torque", (5, 23, 0, 0)) == "VECTOR6D"
+    assert rtde.output_type("payload_inertia", (5, 11, 1, 0)) == "VECTOR6D"
+    assert rtde.output_type("ft_raw_wrench", (3, 15, 7, 0)) is None
+    assert rtde.output_type("output_double_register_47") == "DOUBLE"
+    assert rtde.output_type("output_double_register_48") is None
+    assert rtde.input_type("input_int_register_24") == "INT32"
+    assert rtde.input_type("external_force_torque") == "VECTOR6D"
+    assert rtde.input_type("actual_q") is None
+
+
+def test_framer_splits_a_byte_stream_at_any_boundary():
+    msgs = [rtde.frame(ord("V"), b"\x00\x02"), rtde.frame(ord("S")), rtde.frame(ord("U"), bytes(range(40)))]
+    stream = b"".join(msgs)
+    f = rtde.Framer()
+    out = []
+    for i in range(0, len(stream), 7):
+        out.extend(f.feed(stream[i:i + 7]))
+    assert out == [(ord("V"), b"\x00\x02"), (ord("S"), b""), (ord("U"), bytes(range(40)))]
+
+
+angles = st.floats(-math.pi, math.pi, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(angles, min_size=6, max_size=6))
+def test_inverse_kinematics_inverts_forward_kinematics(q):
+    pose = KIN.forward(q)
+    sols = KIN.inverse_all(pose, q6_default=q[5])    # at q5 = 0 only q6 + q2 + q3 + q4 counts
+    assert sols, f"no IK solution for the FK of {q}"
+    R = np.array(rotvec_to_matrix(*pose[3:])).reshape(3, 3)
+    for s in sols:     # every branch reaches the same pose
+        p2 = KIN.forward(s)
+        assert np.allclose(p2[:3], pose[:3], atol=1e-9)
+        assert np.allclose(np.array(rotvec_to_matrix(*p2[3:])).reshape(3, 3), R, atol=1e-9)
+    near = KIN.inverse(pose, q)    # the branch nearest q is q itself (away from singularities)
+    if min(abs(math.sin(q[4])), abs(math.sin(q[2]))) > 1e-3:
+        assert np.allclose(near, q, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def sim():
+    s = URSimulator(HOST, unlock_delay=0.3).start()
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+@pytest.fixture(scope="module")
+def rx(sim):
+    r = rtde_receive.RTDEReceiveInterface(HOST)     # the default 58-variable recipe
+    try:
+        yield r
+    finally:
+        r.disconnect()
+
+
+@pytest.fixture(scope="module")
+def ctrl(sim, rx):
+    c = rtde_control.RTDEControlInterface(HOST)
+    try:
+        yield c
+    finally:
+        c.disconnect()
+
+
+@pytest.fixture
+def running(sim, rx, ctrl):
+    """The control script runs and the arm is healthy at the start of the test."""
+    if sim.safety_mode != 1:
+        sim.wait_for(lambda: sim.unlock_protective_stop()[0], 2.0)
+    if not ctrl.isProgramRunning():
+        ctrl.reuploadScript()
+        assert sim.wait_for(ctrl.isProgramRunning, 5.0), sim.event_texts()[-5:]
+    sim.clear_record()
+    return ctrl
+
+
+def wait_state(pred, timeout=2.0):
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.002)
+    return True
+
+
+def wait_record(sim, n, timeout=2.0):
+    """The servo record once it holds ``n`` targets (the last ones may still be in flight)."""
+    end = time.monotonic() + timeout
+    while True:
+        rec = sim.servo_targets()
+        if len(rec) >= n or time.monotonic() > end:
+            return rec
+        time.sleep(0.01)
+
+
+def stream(ctrl, poses, period=0.002, lookahead=0.1, gain=300.0):
+    """servoL every pose on absolute deadlines (sleep, then spin)."""
+    t0 = time.perf_counter() + 0.002
+    for k, p in enumerate(poses):
+        deadline = t0 + k * period
+        d = deadline - time.perf_counter() - 0.0005
+        if d > 0:
+            time.sleep(d)
+        while time.perf_counter() < deadline:
+            pass
+        assert ctrl.servoL(list(p), 0.5, 0.5, period, lookahead, gain)
+
+
+# --------------------------------------------------------------------------- RTDE state
+
+def test_receive_interface_default_recipe_is_consistent(sim, rx):
+    assert rx.isConnected()
+    ts0 = rx.getTimestamp()
+    assert wait_state(lambda: rx.getTimestamp() > ts0 + 0.02)
+    ts = rx.getTimestamp()
+    assert abs(ts / 0.002 - round(ts / 0.002)) < 1e-6            # 500 Hz controller ticks
+    q, pose = rx.getActualQ(), rx.getActualTCPPose()
+    fk = KIN.forward(q)
+    assert np.allclose(fk[:3], pose[:3], atol=1e-12)
+    assert so3.angle_between(so3.rotvec_to_matrix(fk[3:]), so3.rotvec_to_matrix(pose[3:])) < 1e-9
+    assert rx.getRobotMode() == 7 and rx.getSafetyMode() == 1
+    assert rx.getSafetyStatusBits() & 1 and not rx.isProtectiveStopped() and not rx.isEmergencyStopped()
+    assert len(rx.getPayloadInertia()) == 6 and len(rx.getActualToolAccelerometer()) == 3
+
+
+def test_dashboard_answers_like_a_controller(sim):
+    db = dashboard_client.DashboardClient(HOST)
+    db.connect()
+    try:
+        assert db.polyscopeVersion() == "5.11.1.108318"
+        assert db.getSerialNumber().isdigit()
+        assert db.isInRemoteControl()
+        assert db.robotmode() == "Robotmode: RUNNING"
+        assert db.safetystatus() == "Safetystatus: NORMAL"
+        assert db.getRobotModel() == "UR5"
+        db.send("make coffee\n")
+        assert db.receive() == "could not understand: 'make coffee'"
+        db.closePopup()
+        db.send("sim record count\n")
+        assert db.receive().isdigit()
+    finally:
+        db.disconnect()
+
+
+# --------------------------------------------------------------------------- control script
+
+def test_control_interface_runs_the_script_and_computes_kinematics(sim, rx, running):
+    ctrl = running
+    assert ctrl.isProgramRunning() and sim.program_running
+    assert sim.runtime_state == 2 and rx.getRuntimeState() == 2
+    assert rx.getRobotStatus() == 3                     # power on | program running
+    pose, q = rx.getActualTCPPose(), rx.getActualQ()
+    assert np.allclose(ctrl.getInverseKinematics(pose), q, atol=1e-9)
+    assert np.allclose(ctrl.getForwardKinematics()[:3], pose[:3], atol=1e-12)
+    other = [0.3, -0.3, 0.2, 0.0, math.pi, 0.0]
+    q2 = ctrl.getInverseKinematics(other)
+    assert np.allclose(KIN.forward(q2)[:3], other[:3], atol=1e-9)
+    assert ctrl.isPoseWithinSafetyLimits(other)
+    assert not ctrl.isPoseWithinSafetyLimits([0.3, -0.3, 1.2, 0.0, math.pi, 0.0])   # above the box
+    assert not ctrl.isPoseWithinSafetyLimits([0.8, 0.8, 0.2, 0.0, math.pi, 0.0])    # out of reach
+
+
+def test_servoL_stream_every_target_in_order_and_lag(sim, rx, running):
+    ctrl = running
+    start = np.array(rx.getActualTCPPose())
+    v, n = 0.05, 600                                     # a 1.2 s ramp at 5 cm/s in x
+    poses = [start + np.array([v * 0.002 * (k + 1), 0, 0, 0, 0, 0]) for k in range(n)]
+    poses = [tuple(float(x) for x in p) for p in poses]
+    stream(ctrl, poses)
+    actual, target_set = rx.getActualTCPPose(), rx.getTargetTCPPose()
+    speed = rx.getActualTCPSpeed()
+    rec = wait_record(sim, n)
+    assert [r.pose for r in rec] == poses                 # every target, exact doubles, in order
+    assert all(r.command == 24 and r.lookahead_time == 0.1 and r.gain == 300.0 for r in rec)
+    assert all(b.t >= a.t for a, b in zip(rec, rec[1:]))
+    # servoj model: following a ramp the arm lags by lookahead_time + 1/gain
+    lag = (poses[-1][0] - actual[0]) / v
+    assert 0.8 * (0.1 + 1 / 300) < lag < 1.25 * (0.1 + 1 / 300), lag
+    assert target_set[0] > actual[0]                     # the set point leads the joints
+    assert abs(speed[0] - v) < 0.1 * v and abs(speed[1]) < 1e-3
+    ctrl.servoStop(2.0)
+    assert wait_state(lambda: max(map(abs, rx.getActualTCPSpeed())) == 0.0)
+    rest = rx.getActualTCPPose()
+    assert abs(rest[0] - poses[-1][0]) < 0.01
+
+
+def test_moveL_is_linear_at_the_commanded_speed(sim, rx, running):
+    ctrl = running
+    start = np.array(rx.getActualTCPPose())
+    target = start + np.array([0.0, 0.15, -0.02, 0, 0, 0])
+    v, a = 0.2, 1.0
+    assert ctrl.moveL(target.tolist(), v, a, True)       # asynchronous: watch it move
+    samples = []
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        samples.append((rx.getTimestamp(), np.array(rx.getActualTCPPose()), np.array(rx.getActualTCPSpeed())))
+        if len(samples) > 20 and not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning():
+            break
+        time.sleep(0.002)
+    final = np.array(rx.getActualTCPPose())
+    assert np.allclose(final[:3], target[:3], atol=1e-9)
+    d = target[:3] - start[:3]
+    L = np.linalg.norm(d)
+    u = d / L
+    R0 = so3.rotvec_to_matrix(start[3:])
+    for _, p, _ in samples:                              # on the segment, orientation unchanged
+        off = p[:3] - start[:3]
+        assert np.linalg.norm(off - (off @ u) * u) < 1e-9
+        assert -1e-9 <= off @ u <= L + 1e-9
+        assert so3.angle_between(R0, so3.rotvec_to_matrix(p[3:])) < 1e-9
+    speeds = [np.linalg.norm(s[:3]) for _, _, s in samples]
+    assert abs(max(speeds) - v) < 0.01 * v               # cruises at the commanded speed
+    moving = [t for t, _, s in samples if np.linalg.norm(s[:3]) > 1e-6]
+    planned = L / v + v / a                              # trapezoid (reaches cruise speed)
+    assert abs((moving[-1] - moving[0]) - planned) < 0.05
+
+
+def test_watchdog_stops_the_program_when_updates_stop(sim, rx, running):
+    ctrl = running
+    assert ctrl.setWatchdog(25.0)
+    hold = tuple(rx.getActualTCPPose())
+    for _ in range(15):                                  # kicking keeps it alive
+        time.sleep(0.02)
+        assert ctrl.kickWatchdog()
+    assert sim.runtime_state == 2
+    stream(ctrl, [hold] * 100)
+    last = wait_record(sim, 100)[-1].t
+    assert wait_state(lambda: rx.getRuntimeState() == 1, 2.0)      # the client fell silent
+    ev = [(t, s) for t, s in sim.events if "watchdog" in s.lower() and "stopping" in s]
+    assert ev, sim.event_texts()[-5:]
+    assert 1 / 25 <= ev[-1][0] - last < 0.5
+    assert not ctrl.servoL(list(hold), 0.5, 0.5, 0.002, 0.1, 300)  # refused: program stopped
+    assert rx.getRobotStatus() == 1
+
+
+def test_protective_and_emergency_stops(sim, rx, running):
+    ctrl = running
+    hold = list(rx.getActualTCPPose())
+    stream(ctrl, [tuple(hold)] * 50)
+    sim.protective_stop()
+    assert wait_state(rx.isProtectiveStopped)
+    assert rx.getRuntimeState() == 1 and rx.getSafetyMode() == 3
+    assert not ctrl.servoL(hold, 0.5, 0.5, 0.002, 0.1, 300)
+    db = dashboard_client.DashboardClient(HOST)
+    db.connect()
+    try:
+        assert db.safetystatus() == "Safetystatus: PROTECTIVE_STOP"
+        with pytest.raises(RuntimeError, match="Cannot unlock"):
+            db.unlockProtectiveStop()                    # too early after the stop
+        time.sleep(0.35)
+        db.unlockProtectiveStop()
+        assert wait_state(lambda: not rx.isProtectiveStopped())
+
+        sim.emergency_stop()
+        assert wait_state(rx.isEmergencyStopped)
+        assert db.robotmode() == "Robotmode: POWER_OFF"
+        db.send("power on\n")
+        assert db.receive() == "Failed to execute: power on"    # the button is still pressed
+        sim.release_emergency_stop()
+        db.powerOn()
+        db.brakeRelease()
+        assert db.robotmode() == "Robotmode: RUNNING"
+        assert wait_state(lambda: rx.getSafetyStatusBits() == 1 and rx.getRobotMode() == 7)
+    finally:
+        db.disconnect()
+
+
+def test_teach_mode_lets_the_hand_move_the_arm(sim, rx, running):
+    ctrl = running
+    pose = list(rx.getActualTCPPose())
+    moved = [pose[0] + 0.03, pose[1] - 0.02, pose[2] + 0.01] + pose[3:]
+    with pytest.raises(RuntimeError, match="freedrive"):
+        sim.hand_guide(moved)                            # brakes on: the hand cannot move it
+    assert ctrl.teachMode()
+    assert sim.teach_mode
+    sim.hand_guide(moved)
+    assert wait_state(lambda: np.allclose(rx.getActualTCPPose()[:3], moved[:3], atol=1e-9))
+    assert ctrl.endTeachMode()
+    assert not sim.teach_mode
+
+
+def test_input_registers_in_use_by_another_client(sim, running):
+    with pytest.raises(RuntimeError, match="already in use"):
+        rtde_control.RTDEControlInterface(HOST)
+
+
+# --------------------------------------------------------------------------- upper range
+
+def test_upper_range_registers():
+    host = "127.0.0.26"
+    flags = rtde_control.RTDEControlInterface
+    with URSimulator(host) as sim:
+        upper = rtde_control.RTDEControlInterface(
+            host, 500.0, flags.FLAG_UPLOAD_SCRIPT | flags.FLAG_UPPER_RANGE_REGISTERS)
+        rx = rtde_receive.RTDEReceiveInterface(host, 500.0, [], False, True)
+        try:
+            # the offset came from the uploaded script text
+            assert any("register offset int 24, float 24" in e for e in sim.event_texts())
+            assert upper.isProgramRunning()
+            pose = rx.getActualTCPPose()
+            assert np.allclose(upper.getInverseKinematics(pose), rx.getActualQ(), atol=1e-9)
+            assert upper.isPoseWithinSafetyLimits(pose)
+            assert upper.servoL(pose, 0.5, 0.5, 0.002, 0.05, 500)
+            rec = wait_record(sim, 1)
+            assert len(rec) == 1 and rec[0].pose == tuple(pose) and rec[0].gain == 500
+            assert upper.getAsyncOperationProgress() < 0      # output_int_register_26: idle
+            assert upper.setWatchdog(50.0)                     # watches input_int_register_24
+            assert any("input_int_register_24" in e for e in sim.event_texts())
+            upper.stopScript()
+            assert not upper.isProgramRunning()
+        finally:
+            upper.disconnect()
+            rx.disconnect()
+
+
+# --------------------------------------------------------------------------- command line
+
+def _readline(proc, timeout):
+    end = time.monotonic() + timeout
+    buf = b""
+    while not buf.endswith(b"\n"):
+        left = end - time.monotonic()
+        if left <= 0 or not select.select([proc.stdout], [], [], left)[0]:
+            raise TimeoutError(f"no line from the simulator (got {buf!r})")
+        ch = os.read(proc.stdout.fileno(), 1)
+        if not ch:
+            break
+        buf += ch
+    return buf.decode()
+
+
+def test_python_m_sim_ur_serves_until_interrupted():
+    import socket
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root)
+    proc = subprocess.Popen([sys.executable, "-m", "sim", "ur", "--host", "127.0.0.27", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=root)
+    try:
+        assert "127.0.0.27" in _readline(proc, 15.0)
+        with socket.create_connection(("127.0.0.27", 29999), timeout=2.0) as s:
+            f = s.makefile("rwb")
+            assert f.readline() == b"Connected: Universal Robots Dashboard Server\n"
+            f.write(b"PolyscopeVersion\n")
+            f.flush()
+            assert b"5.11.1.108318" in f.readline()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(5.0) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
+    bad = subprocess.run([sys.executable, "-m", "sim", "ur", "--host", "192.0.2.1"], capture_output=True,
+                         text=True, env=env, cwd=root, timeout=30)
+    assert bad.returncode == 2 and "not a loopback address" in bad.stderr
