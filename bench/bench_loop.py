@@ -156,10 +156,27 @@ def bench_compute(traj, block=50, blocks=100):
 
 
 # -- 2. real clock ------------------------------------------------------------------------------------
+def _cpu_times():
+    """(steal, total) jiffies of all CPUs from /proc/stat, or None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        return v[7], sum(v[:8])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def bench_real(traj, spin, priority=None):
+    """Stream ``traj`` in real time to the mock; also the share of CPU time the hypervisor stole."""
     clock = RealClock(spin=spin, priority=priority)
+    before = _cpu_times()
     with MockRobot(traj.robot, pose=traj.start_pose()) as robot:
-        return ControlLoop(traj, robot, clock).run(), clock.priority_error
+        result = ControlLoop(traj, robot, clock).run()
+    after = _cpu_times()
+    steal = None
+    if before and after and after[1] > before[1]:
+        steal = (after[0] - before[0]) / (after[1] - before[1])
+    return result, clock.priority_error, steal
 
 
 # -- 3. offline ---------------------------------------------------------------------------------------
@@ -218,9 +235,11 @@ def main(argv=None):
         mode = "normal priority" if priority is None else f"SCHED_FIFO {priority}"
         print(f"\n2. real clock, {mode}: {short.duration:.1f} s trajectory at 500 Hz against the mock "
               f"(spin {args.spin * 1e3:.2f} ms)")
-        res, refused = bench_real(short, args.spin, priority)
+        res, refused, steal = bench_real(short, args.spin, priority)
         if refused:
             print(f"   ({refused}: ran at normal priority)")
+        if steal is not None:
+            print(f"   CPU time stolen by the hypervisor meanwhile: {steal * 100:.0f}% (a shared VM)")
         tm = res.timing
         err = (tm.mean_rate - 500.0) / 500.0 * 100
         print(f"   {tm.cycles} cycles, mean rate {tm.mean_rate:.3f} Hz ({err:+.3f}%), overruns {tm.overruns} "
