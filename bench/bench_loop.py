@@ -4,7 +4,8 @@
     python bench/bench_loop.py --real 2        # a shorter real-clock part
 
 1. Per-cycle compute of the loop's cycle (sample + project + convert + checks), timed per call
-   and interleaved, on the same times of the same 60 s trajectory, against two naive chains:
+   on the same times of the same 60 s trajectory (100 blocks of 50 consecutive cycles, each
+   chain in turn per block, each block entered by 5 untimed cycles), against two naive chains:
    - "BSpline+SVD": scipy ``BSpline.__call__`` of the 12-component spline, ``numpy.linalg.svd``
      nearest rotation, ``Rotation.from_matrix(...).as_rotvec()``, the same checks in numpy;
    - "RotationSpline": scipy ``BSpline`` for the position and ``RotationSpline`` through the key
@@ -66,7 +67,7 @@ def pct(x, q):
 def bench_compute(traj, block=50, blocks=100):
     """Per-call times of the three chains on the same slot times: ``blocks`` runs of ``block``
     consecutive slots spread over the trajectory; each chain runs each block in turn (the same
-    machine load for all, and each keeps its caches and warm start within a block)."""
+    machine load for all three)."""
     dt = 1.0 / traj.robot.rate_hz
     N = int(math.ceil(traj.duration / dt - 1e-9))
     starts = np.linspace(0, N - block, blocks).astype(int)
@@ -128,11 +129,17 @@ def bench_compute(traj, block=50, blocks=100):
         checks(y, p, R)
         return np.concatenate([p, rv])
 
-    def run_block(idx, f, out, keep):
-        p0, R0 = traj.sample(ts[idx[0]] - dt)     # step checks measured from the slot before
+    def run_block(idx, f, out, keep, lead=5):
+        # Start ``lead`` slots before the block and run those untimed: each timed call follows
+        # the chain's previous cycle, as in a stream (its code and data back in the caches
+        # after the other chains ran, its warm start and step checks from the slot before).
+        t_lead = [max(0.0, ts[idx[0]] - j * dt) for j in range(lead, 0, -1)]
+        p0, R0 = traj.sample(max(0.0, t_lead[0] - dt))
         mon.reset(np.concatenate([p0, so3.matrix_to_rotvec(R0)]))
         proj.reset(R0)
-        state["p"], state["R"] = p0, (rs(ts[idx[0]] - dt).as_matrix() if f is naive_rs else R0)
+        state["p"], state["R"] = p0, (rs(max(0.0, t_lead[0] - dt)).as_matrix() if f is naive_rs else R0)
+        for t in t_lead:
+            f(-1, t)
         for i in idx:
             t0 = perf()
             pose = f(i, ts[i])
