@@ -274,7 +274,7 @@ def test_moveL_is_linear_at_the_commanded_speed(sim, rx, running):
 
 def test_watchdog_stops_the_program_when_updates_stop(sim, rx, running):
     ctrl = running
-    assert ctrl.setWatchdog(25.0)
+    assert ctrl.setWatchdog(10.0)
     hold = tuple(rx.getActualTCPPose())
     for _ in range(15):                                  # kicking keeps it alive
         time.sleep(0.02)
@@ -285,7 +285,7 @@ def test_watchdog_stops_the_program_when_updates_stop(sim, rx, running):
     assert wait_state(lambda: rx.getRuntimeState() == 1, 2.0)      # the client fell silent
     ev = [(t, s) for t, s in sim.events if "watchdog" in s.lower() and "stopping" in s]
     assert ev, sim.event_texts()[-5:]
-    assert 1 / 25 <= ev[-1][0] - last < 0.5
+    assert 1 / 10 <= ev[-1][0] - last < 0.6
     assert not ctrl.servoL(list(hold), 0.5, 0.5, 0.002, 0.1, 300)  # refused: program stopped
     assert rx.getRobotStatus() == 1
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import socket
-import threading
 import time
 
 import numpy as np
@@ -208,14 +207,13 @@ class URRobot(Robot):
         self._last_ts, self._last_change = None, time.monotonic()
 
     def _state_hint(self):
-        r = self._r
         try:
-            bits = r.getSafetyStatusBits()
+            bits = self._r.getSafetyStatusBits()
             if bits & _BIT_EMERGENCY:
                 return " (the arm is in an emergency stop)"
             if bits & _BIT_PROTECTIVE:
                 return " (the arm is in a protective stop)"
-            mode = r.getRobotMode()
+            mode = self._r.getRobotMode()
             if mode != 7:
                 return f" (robot mode {mode}: power on and release the brakes first)"
         except Exception:
@@ -223,27 +221,22 @@ class URRobot(Robot):
         return ""
 
     def _disconnect_all(self):
-        # Each client sleeps 0.5 s in disconnect(); they release the GIL, so run them together.
-        threads = []
-        for iface in (self._c, self._r):
-            if iface is not None:
-                t = threading.Thread(target=_quiet_disconnect, args=(iface,), daemon=True)
-                t.start()
-                threads.append(t)
-        for t in threads:
-            t.join(5.0)
+        # Dropping the last reference runs the clients' destructors, which disconnect (each
+        # sleeps 0.5 s, holding the GIL); an explicit disconnect() first would only add its own
+        # 0.5 s sleep. The methods reach the clients only through self, never through locals,
+        # so a traceback the caller keeps cannot keep a closed client (and the controller's
+        # input registers it holds) alive.
         self._c = self._r = None
 
     def close(self) -> None:
         """Leave freedrive, end the control script and disconnect (idempotent)."""
-        c = self._c
-        if c is not None:
+        if self._c is not None:
             try:
-                if c.isConnected() and self._r is not None and self._r.isConnected():
+                if self._c.isConnected() and self._r is not None and self._r.isConnected():
                     if self.in_freedrive:
-                        c.endTeachMode()
-                    if c.isProgramRunning():
-                        c.stopScript()
+                        self._c.endTeachMode()
+                    if self._c.isProgramRunning():
+                        self._c.stopScript()
             except Exception:
                 pass  # a dead link: nothing to end on the controller
         self.in_freedrive = False
@@ -257,26 +250,35 @@ class URRobot(Robot):
 
     def _check(self):
         """Raise if the link is down or stale, or the arm reports a safety stop."""
-        c, r = self._c, self._r
-        if c is None:
+        if self._c is None:
             self._require()
-        if not r.isConnected() or not c.isConnected():
+        if not self._r.isConnected() or not self._c.isConnected():
             raise ConnectionLost(f"ur: lost the RTDE connection to the controller at {self.host}")
         now = time.monotonic()
-        ts = r.getTimestamp()
+        ts = self._r.getTimestamp()
         if ts != self._last_ts:
             self._last_ts, self._last_change = ts, now
         elif now - self._last_change > self.stale_timeout:
             raise ConnectionLost(f"ur: no state from the controller at {self.host} for "
                                  f"{now - self._last_change:.2f} s (it stopped answering)")
-        bits = r.getSafetyStatusBits()
+        bits = self._r.getSafetyStatusBits()
         if bits & _BIT_EMERGENCY:
             raise EmergencyStop(f"ur: the arm at {self.host} is in an emergency stop (safety status 0x{bits:x})")
         if bits & _BIT_PROTECTIVE:
             raise ProtectiveStop(f"ur: the arm at {self.host} is in a protective stop (safety status 0x{bits:x})")
 
     def _refused(self, what):
-        """A command returned False: name the reason."""
+        """A command returned False: name the reason.
+
+        The control and receive interfaces read separate RTDE streams, so the control side may
+        see the program stop a tick before the receive side shows why: wait for two more states
+        (at most 50 ms) before concluding.
+        """
+        self._check()
+        ts, end = self._r.getTimestamp(), time.monotonic() + 0.05
+        while (self._r.getTimestamp() < ts + 1.5 * self._dt and time.monotonic() < end
+               and self._r.isConnected()):
+            time.sleep(0.001)
         self._check()
         if not self._c.isProgramRunning():
             raise RobotError(f"ur: {what} refused: the control script is not running on the controller at "
@@ -285,16 +287,15 @@ class URRobot(Robot):
 
     def _ensure_program(self):
         """Upload the control script again if it is not running (after a watchdog stop, ...)."""
-        c = self._c
-        if c.isProgramRunning():
+        if self._c.isProgramRunning():
             return
         self._watchdog_armed = False
         try:
-            c.reuploadScript()
+            self._c.reuploadScript()
         except RuntimeError as e:
             raise RobotError(f"ur: cannot upload the control script to {self.host}: {e}") from None
         end = time.monotonic() + 5.0
-        while not c.isProgramRunning():
+        while not self._c.isProgramRunning():
             self._check()
             if time.monotonic() > end:
                 raise RobotError(f"ur: the control script did not start on {self.host} within 5 s{self._state_hint()}")
@@ -303,12 +304,11 @@ class URRobot(Robot):
     # ------------------------------------------------------------------ state
     def actual_pose(self) -> np.ndarray:
         """The measured TCP pose ``[x, y, z, rx, ry, rz]`` from the last RTDE state."""
-        r = self._r
-        if r is None:
+        if self._r is None:
             self._require()
-        if not r.isConnected():
+        if not self._r.isConnected() or not self._c.isConnected():
             raise ConnectionLost(f"ur: lost the RTDE connection to the controller at {self.host}")
-        return np.array(r.getActualTCPPose())
+        return np.array(self._r.getActualTCPPose())
 
     def safety_status_bits(self) -> int:
         """The controller's safety status bits (bit 2 protective stop, bit 7 emergency stop)."""
@@ -366,18 +366,17 @@ class URRobot(Robot):
     def stop(self) -> None:
         """servoStop (decelerating at ``stop_deceleration``); then, if the watchdog is armed,
         end the control script so the idle arm does not trip it (the next motion re-uploads)."""
-        c = self._c
-        if c is None or self._r is None:
+        if self._c is None or self._r is None:
             return
-        if not (c.isConnected() and self._r.isConnected()):
+        if not (self._c.isConnected() and self._r.isConnected()):
             self._streaming = False
             raise ConnectionLost(f"ur: cannot stop: the connection to {self.host} is lost "
                                  "(the controller's watchdog stops the arm)")
         try:
-            if c.isProgramRunning() and not self.in_freedrive:
-                c.servoStop(self.stop_deceleration)
+            if self._c.isProgramRunning() and not self.in_freedrive:
+                self._c.servoStop(self.stop_deceleration)
                 if self._watchdog_armed:
-                    c.stopScript()
+                    self._c.stopScript()
                     self._watchdog_armed = False
         finally:
             self._streaming = False
@@ -406,25 +405,24 @@ class URRobot(Robot):
             raise RobotError(f"ur: move_to needs 6 finite numbers [x, y, z, rx, ry, rz], got {pose!r}")
         self._check()
         self._ensure_program()
-        c = self._c
         start = np.array(self._r.getActualTCPPose())
         dist = float(np.linalg.norm(np.array(target[:3]) - start[:3]))
         v, a = float(speed), float(acceleration)
         planned = dist / v + v / a if dist >= v * v / a else 2.0 * math.sqrt(dist / a)
-        if not c.moveL(target, v, a, True):
+        if not self._c.moveL(target, v, a, True):
             self._refused("moveL")
         deadline = time.monotonic() + planned + self.move_timeout
         while True:
             time.sleep(0.01)
             self._check()
             if self._watchdog_armed:
-                c.kickWatchdog()
-            if not c.getAsyncOperationProgressEx().isAsyncOperationRunning():
+                self._c.kickWatchdog()
+            if not self._c.getAsyncOperationProgressEx().isAsyncOperationRunning():
                 break
-            if not c.isProgramRunning():
+            if not self._c.isProgramRunning():
                 self._refused("moveL")
             if time.monotonic() > deadline:
-                c.stopL(self.stop_deceleration)
+                self._c.stopL(self.stop_deceleration)
                 raise RobotError(f"ur: moveL to {target} did not finish within {planned + self.move_timeout:.1f} s")
         self._check()
 
@@ -452,14 +450,6 @@ class URRobot(Robot):
             if not self.in_freedrive:
                 return
             self.in_freedrive = False
-            c = self._c
-            if c.isConnected() and c.isProgramRunning():
-                if not c.endTeachMode():
+            if self._c.isConnected() and self._c.isProgramRunning():
+                if not self._c.endTeachMode():
                     self._refused("endTeachMode")
-
-
-def _quiet_disconnect(iface):
-    try:
-        iface.disconnect()
-    except Exception:
-        pass
