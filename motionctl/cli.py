@@ -92,8 +92,18 @@ def _plan(args, program_path):
 
 
 def cmd_plan(args) -> int:
+    from . import report
     traj = _plan(args, args.program)
-    print(traj.report)
+    if not args.quiet:
+        print(traj.report)
+    if args.out:
+        report.write_samples(traj, args.out)
+        if not args.quiet:
+            print(f"samples: {args.out}")
+    if args.plot:
+        report.plot(traj, args.plot)
+        if not args.quiet:
+            print(f"plot: {args.plot}")
     return 0
 
 
@@ -244,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("plan", parents=[common], help="plan a program and print the preflight report")
     sp.add_argument("program", metavar="PROGRAM", help="program file (.toml)")
     planning(sp)
+    sp.add_argument("--out", metavar="FILE.csv",
+                    help="write the planned motion sampled at the robot's rate (t, x, y, z, rx, ry, rz)")
+    sp.add_argument("--plot", metavar="FILE.png",
+                    help="draw position, speed, angular speed and the pseudo-frame defect")
     sp.set_defaults(func=cmd_plan)
 
     sp = sub.add_parser("simulate", parents=[common], help="run a program offline on a virtual clock against the mock arm")
@@ -289,6 +303,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _require_matplotlib():
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise MotionError("--plot needs matplotlib: pip install 'motionctl[plot]' "
+                          "(or run without --plot)") from None
+
+
 def _one_line(e) -> str:
     return " ".join(str(e).split("\n")) or type(e).__name__
 
@@ -297,6 +319,8 @@ def main(argv=None) -> int:
     """Run the CLI; return the exit status (0 ok, 1 error, 2 usage, 130 interrupted)."""
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "plot", None):
+            _require_matplotlib()          # before any work: a plot asked for must not fail late
         return args.func(args)
     except MotionError as e:
         if args.verbose:

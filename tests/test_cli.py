@@ -55,6 +55,23 @@ def test_plan_prints_the_report(capsys):
     assert out.startswith("preflight:") and "duration" in out and "workspace" in out
 
 
+def test_plan_writes_samples_and_plot(capsys, tmp_path):
+    out, png = tmp_path / "plan.csv", tmp_path / "plan.png"
+    assert main(["plan", str(PROGRAMS / "pick_and_place.toml"), "--out", str(out), "--plot", str(png)]) == 0
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data.shape[1] == 7 and data[0, 0] == 0.0
+    assert np.allclose(np.diff(data[:, 0])[:-1], 0.002)               # the robot's 500 Hz
+    assert png.stat().st_size > 10_000
+
+
+def test_plot_without_matplotlib_fails_before_any_work(capsys, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)               # import fails
+    log = tmp_path / "run.npz"
+    assert main(["simulate", "--plot", str(tmp_path / "x.png"), "--log", str(log)]) == 1
+    assert "matplotlib" in one_error_line(capsys.readouterr().err)
+    assert not log.exists()
+
+
 def test_plan_no_insert_refuses_far_apart_orientations(capsys):
     assert main(["plan", str(PROGRAMS / "flip_180.toml")]) == 0
     assert "inserted" in capsys.readouterr().out
