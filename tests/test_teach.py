@@ -1,0 +1,195 @@
+"""motionctl.teach: key poses, timed poses and demonstrations recorded from an arm in freedrive.
+
+The end-to-end test teaches the simulated UR (127.0.0.24) through URRobot and the real ur_rtde
+client, then plans and plays the program back; the others use the mock arm.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from motionctl import so3
+from motionctl.config import load_robot
+from motionctl.drivers.mock import MockRobot
+from motionctl.errors import ProgramError, ProtectiveStop
+from motionctl.program import load_program
+from motionctl.teach import teach
+
+CFG = load_robot("ur5e")
+DOWN = (0.0, math.pi, 0.0)
+KEYS = [(0.40, -0.25, 0.30) + DOWN, (0.45, -0.15, 0.25) + DOWN,
+        (0.42, -0.05, 0.28, 0.0, math.pi - 0.2, 0.1), (0.35, 0.05, 0.32) + DOWN]
+
+
+def scripted(poses, guide, end="q"):
+    """An input function: before each Enter, the hand moves the arm to the next pose."""
+    it = iter(poses)
+
+    def input_fn(prompt=""):
+        try:
+            p = next(it)
+        except StopIteration:
+            if isinstance(end, BaseException) or (isinstance(end, type) and issubclass(end, BaseException)):
+                raise end
+            return end
+        guide(p)
+        return ""
+    return input_fn
+
+
+def same_rotations(a, b):
+    return so3.angle_between(so3.rotvec_to_matrix(np.asarray(a)), so3.rotvec_to_matrix(np.asarray(b)))
+
+
+def mock_at(pose=KEYS[0]):
+    r = MockRobot(CFG, pose=list(pose))
+    r.connect()
+    return r
+
+
+# --------------------------------------------------------------------------- on the simulator
+
+def test_teach_the_simulated_ur_then_plan_and_play_it_back(tmp_path):
+    from motionctl.drivers.ur import URRobot
+    from motionctl.loop import ControlLoop
+    from motionctl.planner import plan_file
+    from sim.ur.arm import HOME_Q
+    from sim.ur.kinematics import URKinematics
+    from sim.ur.server import URSimulator
+
+    pytest.importorskip("rtde_control")
+    host = "127.0.0.24"
+    q0 = URKinematics.from_config(CFG).inverse(KEYS[0], HOME_Q)
+    out = tmp_path / "taught.toml"
+    with URSimulator(host, q0=q0) as sim:
+        robot = URRobot(CFG, host=host)
+        with robot:
+            path = teach(robot, out, "ur5e", input_fn=scripted(KEYS, sim.hand_guide),
+                         output=lambda *a: None)
+            assert not sim.teach_mode and not robot.in_freedrive   # freedrive left
+            prog = load_program(path)
+            assert len(prog.waypoints) == len(KEYS)
+            P = np.array([w.pose for w in prog.waypoints])
+            assert np.allclose(P[:, :3], np.array(KEYS)[:, :3], atol=1e-9)
+            assert max(same_rotations(a[3:], b[3:]) for a, b in zip(P, KEYS)) < 1e-9
+
+            traj = plan_file(path)                              # the planner accepts it
+            sim.clear_record()
+            loop = ControlLoop(traj, robot, move_to_start=True)    # the arm is at the last pose
+            loop.run()
+            assert loop.result.status == "completed"
+            rec = sim.servo_targets()
+            assert len(rec) == loop.result.cycles
+            assert np.allclose(rec[-1].pose[:3], KEYS[-1][:3], atol=1e-9)    # streamed to the end
+            end = sim.arm_state()
+            assert end["mode"] == "idle"                                     # and stopped, short of
+            assert np.linalg.norm(np.subtract(end["pose"][:3], KEYS[-1][:3])) < 0.02   # it by the lag
+
+
+# --------------------------------------------------------------------------- with the mock arm
+
+def test_key_poses_in_mm_and_degrees(tmp_path):
+    r = mock_at()
+    out = teach(r, tmp_path / "p.toml", "ur5e", input_fn=scripted(KEYS, r.hand_guide),
+                units=("mm", "deg"), name="taught", output=lambda *a: None)
+    assert not r.in_freedrive
+    prog = load_program(out)
+    assert (prog.length_unit, prog.angle_unit, prog.name, prog.mode) == ("mm", "deg", "taught", "interpolate")
+    assert np.allclose(prog.positions, np.array(KEYS)[:, :3], atol=1e-12)
+    assert abs(prog.waypoints[1].pose[0] - 450.0) < 1e-9          # written in mm
+    for R, k in zip(prog.rotations, KEYS):
+        assert so3.angle_between(R, so3.rotvec_to_matrix(np.array(k[3:]))) < 1e-9
+
+
+def test_repeated_enter_does_not_record_the_same_pose_twice(tmp_path):
+    r = mock_at()
+    out = teach(r, tmp_path / "p.toml", "ur5e",
+                input_fn=scripted([KEYS[0], KEYS[0], KEYS[1], KEYS[1], KEYS[2]], r.hand_guide),
+                output=lambda *a: None)
+    assert len(load_program(out).waypoints) == 3
+
+
+@pytest.mark.parametrize("end", [EOFError, KeyboardInterrupt])
+def test_end_of_input_and_ctrl_c_finish_and_leave_freedrive(tmp_path, end):
+    r = mock_at()
+    out = teach(r, tmp_path / "p.toml", "ur5e", input_fn=scripted(KEYS[:3], r.hand_guide, end=end),
+                output=lambda *a: None)
+    assert not r.in_freedrive
+    assert len(load_program(out).waypoints) == 3
+
+
+def test_fewer_than_two_poses_writes_nothing(tmp_path):
+    r = mock_at()
+    with pytest.raises(ProgramError, match="at least 2"):
+        teach(r, tmp_path / "p.toml", "ur5e", input_fn=scripted(KEYS[:1], r.hand_guide),
+              output=lambda *a: None)
+    assert not r.in_freedrive and not (tmp_path / "p.toml").exists()
+
+
+class FaultyArm(MockRobot):
+    """A mock arm that goes into a protective stop at its third pose reading."""
+
+    reads = 0
+
+    def actual_pose(self):
+        self.reads += 1
+        if self.reads == 3:
+            raise ProtectiveStop("mock: protective stop while teaching")
+        return super().actual_pose()
+
+
+def test_an_arm_fault_while_teaching_leaves_freedrive_and_writes_nothing(tmp_path):
+    r = FaultyArm(CFG, pose=list(KEYS[0]))
+    r.connect()
+    with pytest.raises(ProtectiveStop):
+        teach(r, tmp_path / "p.toml", "ur5e", input_fn=scripted(KEYS, r.hand_guide), output=lambda *a: None)
+    assert not r.in_freedrive and not (tmp_path / "p.toml").exists()
+
+
+def test_demonstration_is_dense_timed_and_approximated(tmp_path):
+    from motionctl.planner import plan_file
+    r = MockRobot(CFG, pose=list(KEYS[0]), guide="circle")
+    r.connect()
+
+    def input_fn(prompt=""):
+        time.sleep(0.6)
+        return "q"
+    out = teach(r, tmp_path / "demo.toml", "ur5e", demo_rate=50.0, input_fn=input_fn,
+                output=lambda *a: None)
+    assert not r.in_freedrive
+    prog = load_program(out)
+    assert prog.mode == "approximate" and prog.position_tol == 0.001
+    assert len(prog.waypoints) >= 10
+    assert np.all(np.diff(prog.times) > 0) and prog.times[0] == 0.0
+    # the samples lie on the hand's circle (radius 5 cm through the start)
+    c = np.array(KEYS[0][:3]) - [0.05, 0.0, 0.0]
+    assert np.allclose(np.linalg.norm(prog.positions - c, axis=1), 0.05, atol=1e-9)
+    plan_file(out)                                            # the planner accepts it
+
+
+def test_timed_key_poses(tmp_path):
+    r = MockRobot(CFG, pose=list(KEYS[0]), guide="circle")
+    r.connect()
+
+    def input_fn(prompt=""):
+        time.sleep(0.35)
+        raise EOFError
+    out = teach(r, tmp_path / "t.toml", "ur5e", every=0.1, input_fn=input_fn, output=lambda *a: None)
+    prog = load_program(out)
+    assert prog.mode == "interpolate" and prog.times is None
+    assert 2 <= len(prog.waypoints) <= 6
+
+
+def test_bad_arguments(tmp_path):
+    r = mock_at()
+    with pytest.raises(ProgramError, match="units"):
+        teach(r, tmp_path / "p.toml", "ur5e", units=("cm", "deg"))
+    with pytest.raises(ProgramError, match="not both"):
+        teach(r, tmp_path / "p.toml", "ur5e", every=1.0, demo_rate=10.0)
+    with pytest.raises(ProgramError, match="does not exist"):
+        teach(r, tmp_path / "nowhere" / "p.toml", "ur5e")
+    assert not r.in_freedrive
