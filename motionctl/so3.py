@@ -71,8 +71,8 @@ def check_matrices(B, name="B", require_positive_det=True):
     if B.ndim < 2 or B.shape[-2:] != (3, 3):
         raise RotationError(f"{name} must have shape (..., 3, 3), got {B.shape}")
     batch = B.shape[:-2]
-    bad = ~np.isfinite(B).all(axis=(-2, -1))
-    if bad.any():
+    if not np.isfinite(B).all():       # the per-matrix reduction only to name the culprit
+        bad = ~np.isfinite(B).all(axis=(-2, -1))
         i = _index(np.flatnonzero(bad)[0], batch)
         raise RotationError(f"{name}{list(i) if i else ''} has a NaN or infinite entry"
                             f" ({int(bad.sum())} such matri{'x' if bad.sum() == 1 else 'ces'})")
@@ -151,13 +151,14 @@ def _shepperd(b):
     D0, D1, D2, D3 = 1 + t, 1 + 2 * b11 - t, 1 + 2 * b22 - t, 1 + 2 * b33 - t
     x, y, z = b32 - b23, b13 - b31, b21 - b12
     u, v, w = b12 + b21, b13 + b31, b23 + b32
-    # pivot = argmax(D0..D3) as a tournament (cheaper than stacking for argmax)
+    # pivot = argmax(D0..D3) as a tournament, the column chosen by 0/1 weights: np.where on
+    # random masks costs several times an arithmetic pass
     a01, a23 = D0 >= D1, D2 >= D3
-    top = np.where(a01, D0, D1) >= np.where(a23, D2, D3)
-    q = (np.where(top, np.where(a01, D0, x), np.where(a23, y, z)),
-         np.where(top, np.where(a01, x, D1), np.where(a23, u, v)),
-         np.where(top, np.where(a01, y, u), np.where(a23, D2, w)),
-         np.where(top, np.where(a01, z, v), np.where(a23, w, D3)))
+    top = np.maximum(D0, D1) >= np.maximum(D2, D3)
+    m0, m1 = (top & a01).astype(float), (top & ~a01).astype(float)
+    m2, m3 = (~top & a23).astype(float), (~top & ~a23).astype(float)
+    q = (m0 * D0 + m1 * x + m2 * y + m3 * z, m0 * x + m1 * D1 + m2 * u + m3 * v,
+         m0 * y + m1 * u + m2 * D2 + m3 * w, m0 * z + m1 * v + m2 * w + m3 * D3)
     inv = 1.0 / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return tuple(c * inv for c in q)
 
