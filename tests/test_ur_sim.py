@@ -272,6 +272,49 @@ def test_moveL_is_linear_at_the_commanded_speed(sim, rx, running):
     assert abs((moving[-1] - moving[0]) - planned) < 0.05
 
 
+def test_speedL_speedStop_servoJ_stopL(sim, rx, running):
+    ctrl = running
+    p0 = np.array(rx.getActualTCPPose())
+    assert ctrl.speedL([0.0, 0.0, 0.05, 0.0, 0.0, 0.0], 0.5, 0.0)      # up at 5 cm/s
+    assert wait_state(lambda: abs(rx.getActualTCPSpeed()[2] - 0.05) < 1e-9, 2.0)
+    time.sleep(0.2)
+    assert ctrl.speedStop(1.0)
+    assert max(map(abs, rx.getActualTCPSpeed())) == 0.0
+    p1 = np.array(rx.getActualTCPPose())
+    assert p1[2] > p0[2] + 0.005 and np.allclose(p1[:2], p0[:2], atol=1e-9)   # straight up
+    q0 = np.array(rx.getActualQ())
+    target = q0 + [0.05, -0.03, 0.02, 0.0, 0.04, -0.05]
+    stream_j = [tuple(target)] * 400
+    t0 = time.perf_counter()
+    for k, q in enumerate(stream_j):                                  # servoJ holds the target
+        while time.perf_counter() < t0 + k * 0.002:
+            pass
+        assert ctrl.servoJ(list(q), 0.5, 0.5, 0.002, 0.05, 1000)
+    assert np.allclose(rx.getActualQ(), target, atol=1e-4)            # converged (lag 51 ms)
+    assert wait_record(sim, 400)[-1].command == 11
+    assert ctrl.servoStop(5.0)
+    assert ctrl.moveL((p1 + [0.1, 0, 0, 0, 0, 0]).tolist(), 0.2, 0.5, True)
+    time.sleep(0.3)
+    ctrl.stopL(2.0)                                                   # decelerate mid-move
+    assert max(map(abs, rx.getActualTCPSpeed())) == 0.0
+    x = rx.getActualTCPPose()[0]
+    assert p1[0] + 0.01 < x < p1[0] + 0.1
+
+
+def test_output_frequency_below_the_tick_rate(sim):
+    r100 = rtde_receive.RTDEReceiveInterface(HOST, 100.0, ["timestamp", "actual_q"])
+    try:
+        seen = set()
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            seen.add(r100.getTimestamp())
+            time.sleep(0.001)
+        assert len(seen) >= 5
+        assert all(abs(t / 0.01 - round(t / 0.01)) < 1e-6 for t in seen)   # every 5th tick
+    finally:
+        del r100          # the destructor disconnects (an explicit disconnect() costs 0.5 s more)
+
+
 def test_watchdog_stops_the_program_when_updates_stop(sim, rx, running):
     ctrl = running
     assert ctrl.setWatchdog(10.0)
@@ -308,7 +351,8 @@ def test_protective_and_emergency_stops(sim, rx, running):
         db.unlockProtectiveStop()
         assert wait_state(lambda: not rx.isProtectiveStopped())
 
-        sim.emergency_stop()
+        db.send("sim emergency stop\n")                 # the hidden fault command
+        assert db.receive() == "Emergency stop triggered"
         assert wait_state(rx.isEmergencyStopped)
         assert db.robotmode() == "Robotmode: POWER_OFF"
         db.send("power on\n")

@@ -227,13 +227,14 @@ class Arm:
     def stop(self, deceleration, linear=True):
         """Decelerate to rest along the current path (stopl: ``deceleration`` in m/s^2 of the
         TCP; stopj: rad/s^2 of the fastest joint)."""
-        qd = list(self.qd)
         if linear:
-            speed = math.sqrt(sum(v * v for v in self.tcp_speed[:3]))
+            v0 = tuple(self.tcp_speed)
+            speed = math.sqrt(sum(v * v for v in v0[:3]))
             if speed < 1e-6:  # pure rotation: read the deceleration as rad/s^2
-                speed = math.sqrt(sum(v * v for v in self.tcp_speed[3:]))
+                speed = math.sqrt(sum(v * v for v in v0[3:]))
         else:
-            speed = max(abs(v) for v in qd)
+            v0 = tuple(self.qd)
+            speed = max(abs(v) for v in v0)
         dec = max(float(deceleration), 1e-6)
         T = speed / dec
         self._move = None
@@ -241,7 +242,8 @@ class Arm:
         if T < 0.5 * self.dt or speed < 1e-9:
             self._halt()
             return
-        self._stop = (qd, T, 0.0)
+        # stopl decelerates the TCP along its straight path; stopj (and safety stops) the joints
+        self._stop = (linear, v0, T, 0.0)
         self.mode = "stopping"
 
     def teach(self, enable):
@@ -356,11 +358,17 @@ class Arm:
             else:
                 self.q = [qi + v * dt for qi, v in zip(self.q, cur)]
         elif mode == "stopping":
-            qd0, T, t = self._stop
-            # v(t) = qd0 (1 - t / T): integrate it exactly over [t, min(t + dt, T)]
+            linear, v0, T, t = self._stop
+            # v(t) = v0 (1 - t / T): integrate it exactly over [t, min(t + dt, T)]
             t1 = min(t + dt, T)
             f = (t1 - t) - (t1 * t1 - t * t) / (2.0 * T)
-            self.q = [qi + v * f for qi, v in zip(self.q, qd0)]
+            if linear:
+                p = self.pose
+                dq = rotvec_to_quat(v0[3] * f, v0[4] * f, v0[5] * f)
+                pose = (p[0] + v0[0] * f, p[1] + v0[1] * f, p[2] + v0[2] * f) + quat_to_rotvec(*_qmul(dq, self._quat))
+                self.q = self.kin.inverse(pose, self.q)
+            else:
+                self.q = [qi + v * f for qi, v in zip(self.q, v0)]
             t += dt
             if t >= T:
                 self.qd = [0.0] * 6
@@ -370,7 +378,7 @@ class Arm:
                 self.qd = [0.0] * 6
                 self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
                 return
-            self._stop = (qd0, T, t)
+            self._stop = (linear, v0, T, t)
         elif mode == "teach":
             if self._hand is None:
                 if any(self.qd):

@@ -105,7 +105,7 @@ class _Conn:
         # RTDE
         self.framer = rtde.Framer()
         self.protocol = 1
-        self.outputs = []          # [OutputRecipe, divisor, source specs]
+        self.outputs = []          # [OutputRecipe, frequency / tick rate, source specs]
         self.inputs = {}           # id -> (InputRecipe, writes, is_servo_layout)
         self.next_input_id = 1
         self.next_output_id = 1
@@ -240,6 +240,7 @@ class URController:
         self._next_cid = 1
         self._tick = 0
         self.tick_overruns = 0
+        self._watchdog_grace = 0
         self._stall_until = 0.0
         self._refuse_until = 0.0
         self._running = False
@@ -277,6 +278,9 @@ class URController:
             self._threads.append(t)
         self.event(f"controller {self.version_string} ({self.model}) listening on {self.address} "
                    f"ports {', '.join(map(str, self.ports))}")
+        if self.version[0] == 5 and self.version[1] >= 23:
+            self.event("warning: from PolyScope 5.23 on ur_rtde 1.6.5 changes its register layout "
+                       "(upper-range registers break); report a version below 5.23")
         return self
 
     def stop(self, timeout=2.0):
@@ -639,6 +643,10 @@ class URController:
                 self.tick_overruns += 1
                 steps = min(late, 50) + 1
                 k += late
+            if steps > 1:
+                # This process was not scheduled for a while: the clients' updates may be sitting
+                # unread in the sockets. Let the I/O thread read them before the watchdog judges.
+                self._watchdog_grace = k + 5
             try:
                 packets = self._tick_once(k, steps)
             except Exception as e:  # never let one bad tick kill the controller
@@ -654,7 +662,8 @@ class URController:
             self._tick = k
             for _ in range(steps):
                 wd = self._watchdog
-                if wd is not None and self.program is not None and now - self.in_int_t[wd[0]] > 1.0 / wd[1]:
+                if (wd is not None and self.program is not None and k > self._watchdog_grace
+                        and now - self.in_int_t[wd[0]] > 1.0 / wd[1]):
                     self.event(f"RTDE watchdog: input_int_register_{wd[0]} not updated for "
                                f"{now - self.in_int_t[wd[0]]:.3f} s (minimum {wd[1]:g} Hz): stopping the program")
                     self._end_program("RTDE input watchdog")
@@ -679,8 +688,8 @@ class URController:
             for conn in self._rtde:
                 if not conn.started or conn.closed:
                     continue
-                for recipe, divisor, specs in conn.outputs:
-                    if k % divisor == 0:
+                for recipe, ratio, specs in conn.outputs:
+                    if ratio == 1.0 or int(k * ratio) != int((k - 1) * ratio):
                         packets.append((conn, self._pack(recipe, specs, vals)))
             return packets
 
@@ -933,17 +942,21 @@ class URController:
         else:
             freq, names = self.rate_hz, rtde.split_names(payload)
         types = [rtde.output_type(n, self.version) or "NOT_FOUND" for n in names]
-        if "NOT_FOUND" in types or not names or not (0 < freq <= self.rate_hz):
+        if "NOT_FOUND" in types or not names or not (math.isfinite(freq) and freq > 0):
             if names and "NOT_FOUND" not in types:
                 self.event(f"rtde connection {conn.id}: output frequency {freq} Hz refused")
             conn.send(rtde.frame(rtde.CONTROL_PACKAGE_SETUP_OUTPUTS, b"\x00" + ",".join(types).encode()))
             return
+        if freq > self.rate_hz:
+            self.event(f"rtde connection {conn.id}: output frequency {freq:g} Hz above the controller's "
+                       f"{self.rate_hz:g} Hz: streaming at {self.rate_hz:g} Hz")
+            freq = self.rate_hz
         rid = conn.next_output_id
         conn.next_output_id += 1
         recipe = rtde.OutputRecipe(rid, names, freq, self.version)
-        divisor = max(1, round(self.rate_hz / freq))
         with self._lock:
-            conn.outputs.append((recipe, divisor, self._compile_sources(names)))
+            # sent on tick k when floor(k f / rate) steps: exactly f per second on average
+            conn.outputs.append((recipe, freq / self.rate_hz, self._compile_sources(names)))
         conn.send(rtde.frame(rtde.CONTROL_PACKAGE_SETUP_OUTPUTS, bytes([rid]) + ",".join(types).encode()))
 
     def _setup_inputs(self, conn, payload):
@@ -1108,6 +1121,9 @@ class URSimulator:
 
     def __init__(self, host="127.0.0.1", model="ur5e", version=None, *, call_timeout=10.0, **kwargs):
         check_bind_address(host, kwargs.get("allow_remote", False))
+        load_robot(model)                 # an unknown model fails here, not in the child
+        if version is not None:
+            _parse_version(version)
         self.host = host
         self._kwargs = dict(host=host, model=model, version=version, **kwargs)
         self.call_timeout = float(call_timeout)
