@@ -10,6 +10,7 @@ when the simulator runs as a separate process::
     sim protective stop | sim emergency stop | sim release emergency stop
     sim drop connections [REFUSE_SECONDS] | sim stop answering [SECONDS] | sim latency SECONDS
     sim record count | sim record clear | sim record save PATH.npz | sim state
+    sim hand guide x,y,z,rx,ry,rz      (freedrive only: move the arm as a hand would)
 """
 
 from __future__ import annotations
@@ -145,9 +146,16 @@ def _hidden(sim, rest):
         if low[:2] == ["record", "save"] and len(words) == 3:
             n = sim.save_record(words[2])
             return f"Record saved: {n} targets"
+        if low[:2] == ["hand", "guide"] and len(words) in (3, 8):
+            vals = words[2].split(",") if len(words) == 3 else words[2:]
+            pose = [float(v) for v in vals]
+            if len(pose) != 6:
+                return "sim: hand guide needs x,y,z,rx,ry,rz"
+            sim.hand_guide(pose)
+            return "Hand guided"
         if low[:1] == ["state"]:
             return (f"runtime_state {sim.runtime_state} robot_mode {sim.robot_mode} "
                     f"safety_mode {sim.safety_mode} pose {list(sim.actual_pose())}")
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, RuntimeError) as e:
         return f"sim: {e}"
     return f"could not understand: 'sim {rest}'"

@@ -187,6 +187,8 @@ class URController:
         real arm).
     spin : float
         Busy-wait margin before each tick, s: steadier stream timing for some CPU.
+    ports : (int, int, int)
+        RTDE, dashboard and script ports (the client's are fixed: 30004, 29999, 30003).
 
     Attributes
     ----------
@@ -209,6 +211,8 @@ class URController:
         self.rate_hz = 500.0 if self.version[0] >= 5 else 125.0
         self.dt = 1.0 / self.rate_hz
         self.kinematics = URKinematics.from_config(self.config)
+        if q0 is not None and (len(q0) != 6 or not all(math.isfinite(float(x)) for x in q0)):
+            raise ValueError(f"q0 must be 6 finite joint angles (rad), got {q0!r}")
         self.arm = Arm(self.kinematics, self.dt, q0)
         self.serial_number = str(serial_number)
         if not self.serial_number.isdigit():
@@ -1334,10 +1338,10 @@ def main(argv=None) -> int:
     try:
         while not stop.wait(0.2):
             if not args.quiet:
-                ev = sim.events
-                for _t, text in ev[printed:]:
+                new = sim.events[printed:]
+                printed += len(new)
+                for _t, text in new:
                     print(f"[{time.strftime('%H:%M:%S')}] {text}", flush=True)
-                printed = len(ev)
     except KeyboardInterrupt:
         pass
     finally:
