@@ -81,10 +81,14 @@ def test_inverse_kinematics_inverts_forward_kinematics(q):
     sols = KIN.inverse_all(pose, q6_default=q[5])    # at q5 = 0 only q6 + q2 + q3 + q4 counts
     assert sols, f"no IK solution for the FK of {q}"
     R = np.array(rotvec_to_matrix(*pose[3:])).reshape(3, 3)
-    for s in sols:     # every branch reaches the same pose
+    # every branch reaches the same pose; within 1e-6 of the wrist (sin q5 = 0) and elbow
+    # (sin q3 = 0) singularities the closed form loses digits, elsewhere it is exact to 1e-9
+    singular = min(abs(math.sin(q[4])), abs(math.sin(q[2]))) < 1e-6
+    tol = 1e-6 if singular else 1e-9
+    for s in sols:
         p2 = KIN.forward(s)
-        assert np.allclose(p2[:3], pose[:3], atol=1e-9)
-        assert np.allclose(np.array(rotvec_to_matrix(*p2[3:])).reshape(3, 3), R, atol=1e-9)
+        assert np.allclose(p2[:3], pose[:3], atol=tol)
+        assert np.allclose(np.array(rotvec_to_matrix(*p2[3:])).reshape(3, 3), R, atol=tol)
     near = KIN.inverse(pose, q)    # the branch nearest q is q itself (away from singularities)
     if min(abs(math.sin(q[4])), abs(math.sin(q[2]))) > 1e-3:
         assert np.allclose(near, q, atol=1e-6)

@@ -244,7 +244,7 @@ class URKinematics:
             s5m = math.hypot(A, B)
             for s5 in (s5m, -s5m):
                 q5 = math.atan2(s5, c5)
-                if s5m < 1e-12:
+                if s5m < 1e-9:        # wrist singular: q6 and q2 + q3 + q4 turn about one axis
                     q6 = q6_default
                 else:
                     q6 = math.atan2(-B / s5, A / s5)
@@ -254,7 +254,7 @@ class URKinematics:
                 T14 = _mul(_mul(_inv(A1), T), _inv(_mul(A5, A6)))
                 x, y = T14[3], T14[7]
                 c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-                if abs(c3) > 1.0 + 1e-8:   # a little over 1: the arm at full stretch, rounded
+                if abs(c3) > 1.0 + 1e-6:   # a little over 1: the arm at full stretch, rounded
                     continue
                 c3 = max(-1.0, min(1.0, c3))
                 q3a = math.acos(c3)
