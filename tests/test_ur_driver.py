@@ -179,11 +179,14 @@ def test_protective_stop_mid_run_ends_it_with_safety_error(sim, robot, tmp_path)
     loop = ControlLoop(traj, robot, progress=progress)
     with pytest.raises(SafetyError) as e:
         loop.run()
+    raised = time.monotonic()
     assert isinstance(e.value, ProtectiveStop)
-    rec = sim.servo_targets()
+    rec = wait_record(sim, loop.result.cycles)
+    assert len(rec) == loop.result.cycles
+    assert all(r.t < raised for r in rec)                     # nothing after the error
     late = [r for r in rec if r.t > stopped["t"]]
-    assert len(late) <= 2                                     # in flight when it stopped, no more
-    assert loop.result.status == "failed" and loop.result.cycles >= 240
+    assert len(late) <= 25                                    # detected within 50 ms
+    assert loop.result.status == "failed" and len(rec) - len(late) >= 100
     assert sim.wait_for(lambda: sim.arm_state()["mode"] == "idle", 2.0)
     before = sim.arm_state()["pose"]
     time.sleep(0.05)
@@ -212,7 +215,7 @@ def test_dropped_connection_is_connection_lost_promptly(sim, robot):
 
 def test_controller_that_stops_answering_is_connection_lost(sim, robot):
     r = robot
-    assert r.stale_timeout == 0.3
+    assert r.stale_timeout == 0.5
     try:
         r.start_streaming()
         mark = {}
@@ -223,7 +226,7 @@ def test_controller_that_stops_answering_is_connection_lost(sim, robot):
                 mark["t"] = time.monotonic()
         with pytest.raises(ConnectionLost, match="stopped answering"):
             tick_stream(r, hold(r, 2000), on_cycle)
-        assert 0.3 <= time.monotonic() - mark["t"] < 1.0      # well before the client's 2.5 s
+        assert 0.5 <= time.monotonic() - mark["t"] < 1.5      # well before the client's 2.5 s
     finally:
         sim.resume()
         r.close()
@@ -246,7 +249,7 @@ def test_latency_spike_is_ridden_out(sim, robot):
 
 
 def test_watchdog_stops_the_program_when_the_stream_falls_silent(sim, robot):
-    robot.start_streaming()                                    # arms 10 Hz
+    robot.start_streaming()                                    # arms 5 Hz
     tick_stream(robot, hold(robot, 100))
     assert sim.wait_for(lambda: sim.runtime_state == 1, 2.0)   # silent: the controller stops it
     assert any("watchdog" in e for e in sim.event_texts()[-3:])

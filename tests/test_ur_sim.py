@@ -321,7 +321,7 @@ def test_output_frequency_below_the_tick_rate(sim):
 
 def test_watchdog_stops_the_program_when_updates_stop(sim, rx, running):
     ctrl = running
-    assert ctrl.setWatchdog(10.0)
+    assert ctrl.setWatchdog(5.0)
     hold = tuple(rx.getActualTCPPose())
     for _ in range(15):                                  # kicking keeps it alive
         time.sleep(0.02)
@@ -332,7 +332,7 @@ def test_watchdog_stops_the_program_when_updates_stop(sim, rx, running):
     assert wait_state(lambda: rx.getRuntimeState() == 1, 2.0)      # the client fell silent
     ev = [(t, s) for t, s in sim.events if "watchdog" in s.lower() and "stopping" in s]
     assert ev, sim.event_texts()[-5:]
-    assert 1 / 10 <= ev[-1][0] - last < 0.6
+    assert 1 / 5 <= ev[-1][0] - last < 0.8
     assert not ctrl.servoL(list(hold), 0.5, 0.5, 0.002, 0.1, 300)  # refused: program stopped
     assert rx.getRobotStatus() == 1
 

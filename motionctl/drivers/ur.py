@@ -13,7 +13,7 @@ Streaming
     status bit 7 / bit 2 raise :class:`EmergencyStop` / :class:`ProtectiveStop`.
 Watchdog
     :meth:`URRobot.start_streaming` arms the controller's RTDE watchdog
-    (``setWatchdog(watchdog_hz)``, default 10 Hz): if the stream falls silent for longer than
+    (``setWatchdog(watchdog_hz)``, default 5 Hz): if the stream falls silent for longer than
     ``1 / watchdog_hz`` s the controller stops the program and the arm, whatever happened to
     this process. Every servoL updates the watched register (``input_int_register_0``), so the
     stream kicks it implicitly; the blocking approach move kicks it while it waits. The watchdog
@@ -79,10 +79,11 @@ class URRobot(Robot):
     rate_hz : float, optional
         Override the control rate (RTDE frequency and servo period).
     watchdog_hz : float, optional
-        Minimum update rate the controller's watchdog enforces while streaming (default 10;
-        0 disables it).
+        Minimum update rate the controller's watchdog enforces while streaming (default 5:
+        0.2 s of silence stops the program, twice the stalls a loaded, non-real-time Linux box
+        shows; 0 disables it).
     stale_timeout : float, optional
-        Seconds without a new RTDE state before the link counts as lost (default 0.3; the
+        Seconds without a new RTDE state before the link counts as lost (default 0.5; the
         client itself would wait 2.5 s).
     connect_timeout : float, optional
         Per-port probe timeout at connect, s (default 2).
@@ -119,8 +120,8 @@ class URRobot(Robot):
         self.lookahead_time = self.gain = None
         self.set_servo_parameters(options.get("lookahead_time") or servo.get("lookahead_time", 0.1),
                                   options.get("gain") or servo.get("gain", 300.0))
-        self.watchdog_hz = _float_option(options, "watchdog_hz", 10.0, lo=0.0, hi=self.rate_hz)
-        self.stale_timeout = _float_option(options, "stale_timeout", 0.3, positive=True)
+        self.watchdog_hz = _float_option(options, "watchdog_hz", 5.0, lo=0.0, hi=self.rate_hz)
+        self.stale_timeout = _float_option(options, "stale_timeout", 0.5, positive=True)
         self.connect_timeout = _float_option(options, "connect_timeout", 2.0, positive=True)
         self.stop_deceleration = _float_option(options, "stop_deceleration",
                                                config.limits.max_acceleration, positive=True)

@@ -34,6 +34,7 @@ import math
 import os
 import queue
 import re
+import select
 import selectors
 import signal
 import socket
@@ -667,7 +668,10 @@ class URController:
             for _ in range(steps):
                 wd = self._watchdog
                 if (wd is not None and self.program is not None and k > self._watchdog_grace
-                        and now - self.in_int_t[wd[0]] > 1.0 / wd[1]):
+                        and now - self.in_int_t[wd[0]] > 1.0 / wd[1]
+                        # bytes waiting in a socket reached the controller (this process was
+                        # slow), except during an injected stall: those are "in the network"
+                        and (now < self._stall_until or not self._input_waiting())):
                     self.event(f"RTDE watchdog: input_int_register_{wd[0]} not updated for "
                                f"{now - self.in_int_t[wd[0]]:.3f} s (minimum {wd[1]:g} Hz): stopping the program")
                     self._end_program("RTDE input watchdog")
@@ -696,6 +700,16 @@ class URController:
                     if ratio == 1.0 or int(k * ratio) != int((k - 1) * ratio):
                         packets.append((conn, self._pack(recipe, specs, vals)))
             return packets
+
+    def _input_waiting(self):
+        """Whether a client's bytes sit unread in an RTDE socket."""
+        socks = [c.sock for c in self._rtde if not c.closed]
+        if not socks:
+            return False
+        try:
+            return bool(select.select(socks, [], [], 0)[0])
+        except (OSError, ValueError):
+            return False
 
     def _values(self, k):
         arm = self.arm
