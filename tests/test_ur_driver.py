@@ -6,7 +6,6 @@ the link make their own robot; the rest share one.
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 

@@ -32,6 +32,7 @@ import collections
 import ipaddress
 import math
 import os
+import pickle
 import queue
 import re
 import select
@@ -48,7 +49,7 @@ from motionctl.config import load_robot
 from . import dashboard, rtde
 from .arm import Arm, IKError
 from .kinematics import URKinematics
-from .script import ControlScript, ScriptError, parse_program
+from .script import ScriptError, parse_program
 
 __all__ = ["URSimulator", "URController", "ServoTarget", "main", "RTDE_PORT", "DASHBOARD_PORT",
            "SCRIPT_PORT"]
@@ -1036,14 +1037,12 @@ class URController:
 # ========================================================================== the test handle
 
 def _send_frame(f, obj):
-    import pickle
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
     f.write(struct.pack(">I", len(data)) + data)
     f.flush()
 
 
 def _read_exact(fd, n, deadline):
-    import select
     buf = bytearray()
     while len(buf) < n:
         left = None if deadline is None else deadline - time.monotonic()
@@ -1060,7 +1059,6 @@ def _read_exact(fd, n, deadline):
 
 
 def _recv_frame(fd, timeout=None):
-    import pickle
     deadline = None if timeout is None else time.monotonic() + timeout
     (n,) = struct.unpack(">I", _read_exact(fd, 4, deadline))
     return pickle.loads(_read_exact(fd, n, deadline))
@@ -1104,7 +1102,6 @@ def serve_stdio():
 
 
 def _picklable(e):
-    import pickle
     try:
         pickle.loads(pickle.dumps(e))
         return e
