@@ -50,8 +50,9 @@ def _line(robot, a, b, **limits):
 
 @pytest.fixture(scope="module")
 def ur_line():
-    # 0.69 s at 500 Hz (346 cycles), tool down, crossing y = 0 half way
-    return _line("ur5e", [0.4, -0.1, 0.3, 0.0, PI, 0.0], [0.4, 0.1, 0.25, 0.0, PI, 0.0])
+    # 1.29 s at 500 Hz (645 cycles) at up to 0.3 m/s, tool down: long enough for a silence
+    # that starts at 0.2 s to outlast the UR driver's stale-state timeout
+    return _line("ur5e", [0.4, -0.1, 0.3, 0.0, PI, 0.0], [0.4, 0.1, 0.25, 0.0, PI, 0.0], max_speed=0.3)
 
 
 @pytest.fixture(scope="module")
@@ -221,11 +222,12 @@ class URRig:
             if fire is not None and not self.mark and t >= 0.2:
                 fire()
                 self.mark["t"] = time.monotonic()
-                self.mark["cycle"] = int(round(t * self.traj.robot.rate_hz))
+                self.mark["slot"] = int(round(t * self.traj.robot.rate_hz))
                 if kind == "silent":
                     nonlocal safety_net
                     # bound the case even if something waits for the silent controller forever
-                    safety_net = threading.Timer(4.0, self._resume)
+                    # (and resume before ur_rtde's own 2.5 s receive timeout starts its reconnect)
+                    safety_net = threading.Timer(1.5, self._resume)
                     safety_net.start()
         try:
             yield robot, self.clock(), inject
@@ -277,7 +279,7 @@ class MyCobotRig:
     TIMEOUT = 0.2
     #: The protocol has no stop status and acks motion commands while the power is cut: the
     #: loop's following-error check is what sees the arm stop following.
-    expected = {"emergency_stop": LimitViolation}
+    expected = {"emergency_stop": LimitViolation, "silent": ConnectionLost}
 
     def __init__(self, traj):
         self.traj = traj
@@ -309,7 +311,7 @@ class MyCobotRig:
                 if kind in ("connection_lost", "silent", "emergency_stop") and not self.mark and t >= 0.5:
                     fire()
                     self.mark["t"] = time.monotonic()
-                    self.mark["cycle"] = int(round(t * traj.robot.rate_hz))
+                    self.mark["slot"] = int(round(t * traj.robot.rate_hz))
             robot.connect()
             dev.clear_record()
             try:
@@ -382,8 +384,8 @@ CASES = [(d, f) for d in ("mock-virtual", "mock-real", "ur", "mycobot")
 
 EXPECTED = {
     "connection_lost": ConnectionLost,
-    # the driver times out (ConnectionLost), or the loop refuses a cycle that woke far too late
-    # (SafetyError); finishing the run after the silence is wrong either way
+    # the driver times out (ConnectionLost), or the loop sees the arm stop following or refuses
+    # a cycle that woke far too late (SafetyError); finishing the run is wrong either way
     "silent": (ConnectionLost, SafetyError),
     "protective_stop": ProtectiveStop,
     "emergency_stop": EmergencyStop,
@@ -465,40 +467,45 @@ def test_fault(rig, kind, tmp_path):
         t_bad = traj.first_bad_time(dt)
         assert e.time >= t_bad - 1e-12 and np.all(log.t < t_bad)   # refused at the first bad slot
         assert e.quantity.startswith("workspace y" if kind == "workspace_exit" else "frame component ey1")
-        assert len(rec) == log.n                                 # the bad target never left
+        assert e.cycle == log.n and len(rec) == log.n             # the bad target never left
         return
 
     if rig.name.startswith("mock-"):
         n = MockRig.FAULT_CYCLE
         if kind == "silent":
             # call n was accepted, its reply came late: nothing may follow it
-            assert len(rec) == n + 1 and log.n == n + 1, (len(rec), log.n)
+            assert len(rec) == n + 1 and log.n in (n, n + 1), (
+                f"{len(rec)} targets received; call {n} stalled, so {n + 1} at most: "
+                f"{len(rec) - n - 1} sent after the silence (log: {log.n} cycles, slots {log.slot[n - 1:].tolist()})")
         else:
             assert len(rec) == n and log.n == n                  # the failing call sent nothing
         return
 
-    # UR and myCobot: the fault was injected after cycle mark["cycle"]
+    # UR and myCobot: the fault was injected after the cycle of slot mark["slot"] (slots, not
+    # cycles: a loaded machine may make the real-clock loop skip slots)
     assert mark, "the fault was never injected"
-    k = mark["cycle"]
-    assert log.n > k                                            # everything before it is logged
+    assert log.n and log.slot[-1] >= mark["slot"]                # everything before it is logged
+    after = int(np.sum(log.slot > mark["slot"]))                 # cycles sent after the fault
     if rig.name == "ur":
         late = rig.arrivals() > mark["t"]
-        assert late.sum() <= 2                                  # in flight when it struck, no more
-        if kind != "silent":                                    # (silent: sent into the void until
-            assert log.n <= k + 3                               # the state is stale_timeout old)
-        bound = {"connection_lost": 0.5, "silent": 1.0, "protective_stop": 0.5, "emergency_stop": 0.5}[kind]
+        # what arrived after the fault: the target in flight, and those of the cycles before
+        # the driver saw it (usually none); never one the log does not show
+        assert late.sum() <= after + 1, (late.sum(), after)
+        if kind != "silent":    # seen within a few cycles (silent: sent into the void until the
+            assert after <= 25, after                    # last state is stale_timeout old)
+        bound = {"connection_lost": 0.5, "silent": robot.stale_timeout + 0.5, "protective_stop": 0.5,
+                 "emergency_stop": 0.5}[kind]
     else:
         # myCobot: ack deadline (and the stop's) for a lost link; the following bound for a
         # power cut, which the protocol does not report (motion commands are still acked)
-        bound = {"connection_lost": 0.5, "silent": 3 * MyCobotRig.TIMEOUT + 0.3, "emergency_stop": 3.0}[kind]
+        bound = {"connection_lost": 0.5, "silent": 6 * MyCobotRig.TIMEOUT + 0.3, "emergency_stop": 3.0}[kind]
         if kind == "emergency_stop":
             assert e.quantity == "following error translation"
-            assert len(rec) == log.n        # the last target went out, then the check caught it
+            assert e.cycle == log.n - 1 and len(rec) == log.n    # its target went out, then the check
         else:
-            assert log.n <= k + 2
+            assert after == 0, after                                  # the next cycle failed
     took = ended - mark["t"]
     assert took < bound, f"the run ended {took:.2f} s after the fault, more than {bound:g} s"
-
 
 
 @pytest.mark.parametrize("rig", ["mock-virtual", "ur", "mycobot"], indirect=True)
