@@ -1342,7 +1342,9 @@ def main(argv=None) -> int:
 
     def on_signal(signum, frame):
         stop.set()
+    # SIGINT too: a shell starts background jobs with SIGINT ignored, and Ctrl-C must still work
     signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     printed = 0
     print(f"simulated {sim.model} controller {sim.version_string} on {sim.address}: RTDE {RTDE_PORT}, "
           f"dashboard {DASHBOARD_PORT}, script {SCRIPT_PORT} (Ctrl-C to stop)", flush=True)
