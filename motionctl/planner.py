@@ -247,13 +247,17 @@ def plan(program: Program, *, fit_limits: bool = False, insert: bool = True) -> 
                 f"{robot.workspace_max.tolist()} m")
     moved = np.linalg.norm(P - P[0], axis=1).max() + so3.angle_between(R[0], R).max()
     if not moved > 1e-9:
-        raise PlanningError(f"{name}: zero-length motion: all {n} waypoints are the same pose")
+        raise PlanningError(f"{name}: waypoints: zero-length motion: all {n} waypoints are the same pose "
+                            f"(position {np.round(P[0], 6).tolist()} m)")
 
     user = program.times is not None
     if user:
         tau = np.array(program.times, dtype=float)
     else:
-        tau = spacing(P, R, limits, centripetal=program.spacing == "centripetal")
+        try:
+            tau = spacing(P, R, limits, centripetal=program.spacing == "centripetal")
+        except PlanningError as e:  # two equal consecutive key poses: say which file
+            raise PlanningError(f"{name}: {e}") from None
 
     if program.mode == "interpolate":
         spline, tau, P, R, src = _interpolate(program, tau, P, R, insert, name)

@@ -473,6 +473,15 @@ def _toml_float(v) -> str:
 
 
 def _atomic_write(path: Path, text: str) -> None:
+    try:
+        _write_replace(path, text)
+    except OSError as e:
+        # Name the program file: the error may name only the temporary file, or nothing at
+        # all (a full disk); the file itself is unchanged either way.
+        raise OSError(e.errno, f"not saved ({e.strerror or e}); the file is unchanged", str(path)) from e
+
+
+def _write_replace(path: Path, text: str) -> None:
     folder = path.resolve().parent
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
