@@ -83,6 +83,12 @@ class RunResult:
             head += f" ({self.realtime_factor:.0f}x real time)"
         if self.error is not None:
             head += f"\n  stopped by: {type(self.error).__name__}: {self.error}"
+        meta = self.log.meta
+        if meta.get("settled") is True:
+            head += f"\n  end pose reached {1000 * meta['settle_time']:.0f} ms after the last slot"
+        elif meta.get("settled") is False:
+            head += (f"\n  end pose NOT reached within {meta['settle_time']:.2f} s of holding it: "
+                     f"{1000 * meta['settle_distance']:.1f} mm away")
         return "\n".join([head, str(self.timing), str(self.tracking)])
 
 
@@ -119,6 +125,15 @@ class ControlLoop:
     precheck : bool, optional
         Before streaming, run the cycle's sample -> project -> checks over every slot without
         the robot, so a violation is refused before the arm moves (default True).
+    settle : bool, optional
+        After the last slot, keep commanding the end pose until the arm stands there (within
+        ``settle_tolerance``) or ``settle_timeout`` passes, then stop (default True). A servo
+        lags its target: stopping at the last slot would leave the arm short by the lag.
+    settle_tolerance : (float, float), optional
+        Position (m) and rotation (rad) distance from the end pose that counts as arrived
+        (default 0.5 mm, 0.005 rad).
+    settle_timeout : float, optional
+        Seconds to hold the end pose at most (default ten times the servo lag, at least 0.5).
     progress : callable, optional
         ``progress(fraction, t)`` called about every ``progress_every`` s of trajectory time
         (a progress bar). It runs inside the cycle: keep it cheap, no disk.
@@ -129,7 +144,8 @@ class ControlLoop:
     def __init__(self, trajectory, robot, clock=None, *, log_path=None, csv_path=None,
                  move_to_start=False, start_tolerance=0.002, start_angle_tolerance=0.02,
                  approach_speed=None, approach_acceleration=None, margin=1.1, following="auto",
-                 precheck=True, progress=None, progress_every=0.1):
+                 precheck=True, settle=True, settle_tolerance=(0.0005, 0.005), settle_timeout=None,
+                 progress=None, progress_every=0.1):
         self.trajectory = trajectory
         self.robot = robot
         self.clock = RealClock() if clock is None else clock
@@ -154,6 +170,12 @@ class ControlLoop:
         self._following = following
         self.following = self._auto_following() if following == "auto" else following
         self.margin = float(margin)
+        self.settle_tolerance = tuple(float(x) for x in settle_tolerance)
+        if settle:
+            timeout = max(0.5, 10.0 * self._servo_lag()) if settle_timeout is None else float(settle_timeout)
+            self.settle_slots = int(math.ceil(timeout / self.period))
+        else:
+            self.settle_slots = 0
         self.monitor = SafetyMonitor(self.config, self.limits, self.period, margin=margin,
                                      following=self.following)
 
@@ -179,7 +201,7 @@ class ControlLoop:
         _, R0 = traj.sample(0.0)
         self._R0 = np.asarray(R0, dtype=float)
         self._start = np.asarray(traj.start_pose(), dtype=float)
-        self.log = RunLog(self.n_slots, self.period)
+        self.log = RunLog(self.n_slots + self.settle_slots, self.period)
         self.log.meta.update(rate_hz=self.rate_hz, duration=self.duration, robot=self.config.name,
                              clock="virtual" if self.clock.virtual else "real", status="running",
                              error="")
@@ -301,12 +323,14 @@ class ControlLoop:
         wait, now = clock.wait_until, clock.now
         perf = time.perf_counter
         dt, T, N = self.period, self.duration, self.n_slots - 1
+        last = N + self.settle_slots          # slots past N hold the end pose until it is reached
+        tol_p, tol_a = self.settle_tolerance
         log = self.log
         Lslot, Lt, Lwall, Llate, Lcomp, Lbusy, Lcmd, Lact = (
             log.slot, log.t, log.wall, log.late, log.compute, log.busy, log.cmd, log.act)
         progress = self.progress
         pstep = max(1, int(round(self.progress_every / dt)))
-        pnext = 0 if progress is not None else N + 2
+        pnext = 0 if progress is not None else last + 2
 
         i = 0
         k = 0
@@ -314,14 +338,14 @@ class ControlLoop:
         wall0 = perf()
         t0 = now()
         try:
-            while k <= N:
+            while k <= last:
                 sched = t0 + k * dt
                 wait(sched)
                 w = now()
                 late = w - sched
                 if late >= dt:
                     # overrun: jump to the slot we are in (never past the last one)
-                    k = min(N, k + int(late / dt + 1e-9))
+                    k = min(last if k >= N else N, k + int(late / dt + 1e-9))
                     sched = t0 + k * dt
                     late = w - sched
                 c0 = perf()
@@ -348,11 +372,20 @@ class ControlLoop:
                     follow(i, t, pose, q, Lact[i].tolist())
                 Lbusy[i] = perf() - c0
                 i += 1
+                if k >= N:            # holding the end pose: has the arm arrived?
+                    dist = pose_distance(a, pose)
+                    if dist[0] <= tol_p and dist[1] <= tol_a:
+                        self.log.meta.update(settled=True, settle_time=(k - N) * dt)
+                        break
                 kprev = k
                 k += 1
                 if k >= pnext:
                     progress(min(1.0, k / N) if N else 1.0, t)
                     pnext = k + pstep
+            else:
+                if self.settle_slots:
+                    self.log.meta.update(settled=False, settle_time=self.settle_slots * dt,
+                                         settle_distance=dist[0])
             if progress is not None:
                 progress(1.0, T)              # the bar ends full even if skipping passed its slot
         finally:

@@ -96,6 +96,7 @@ def run(traj, *, robot_options=None, expect=None, **loop_options):
     options = {"pose": traj.start_pose()}
     options.update(robot_options or {})
     robot = MockRobot(traj.robot, clock=clock, **options)
+    loop_options.setdefault("settle", False)      # these tests count the trajectory's own slots
     with robot:
         loop = ControlLoop(traj, robot, clock, **loop_options)
         if expect is None:
@@ -286,7 +287,7 @@ def test_move_to_start_needs_a_move_capability():
     with MockRobot(traj.robot, clock=clock, pose=traj.start_pose() + 0.01) as robot:
         robot.capabilities = frozenset({"freedrive"})
         with pytest.raises(SafetyError, match="cannot make an approach move"):
-            ControlLoop(traj, robot, clock, move_to_start=True).run()
+            ControlLoop(traj, robot, clock, move_to_start=True, settle=False).run()
         assert robot.servo_calls == 0 and not robot.moves
 
 
@@ -324,3 +325,26 @@ def test_real_clock_never_returns_early():
         assert clock.now() >= deadline
     with pytest.raises(ValueError):
         RealClock(spin=-1)
+
+
+def test_holds_the_end_pose_until_the_lagging_arm_arrives(pick_and_place):
+    """A servo lags its target: the loop keeps commanding the end pose until the arm stands
+    there, instead of stopping it short by the lag."""
+    short, _ = run(pick_and_place, settle=False)
+    end = pick_and_place.end_pose()
+    gap = np.linalg.norm(short.result.log.act[short.result.log.n - 1, :3] - end[:3])
+    assert gap > 0.002                                      # stopping at the last slot falls short
+    loop, robot = run(pick_and_place, settle=True)
+    log = loop.result.log
+    assert log.meta["settled"] and 0 < log.meta["settle_time"] < 1.0
+    assert np.linalg.norm(log.act[log.n - 1, :3] - end[:3]) <= 0.0005
+    held = log.cmd[loop.n_slots - 1:log.n]
+    np.testing.assert_allclose(held, np.broadcast_to(held[0], held.shape), atol=1e-12)   # the end pose, held
+    assert loop.stops == 1 and loop.result.status == "completed"
+
+
+def test_settle_gives_up_after_its_timeout(pick_and_place):
+    loop, _ = run(pick_and_place, settle=True, settle_timeout=0.05)
+    log = loop.result.log
+    assert log.meta["settled"] is False and log.n == loop.n_slots + loop.settle_slots
+    assert "NOT reached" in str(loop.result)
