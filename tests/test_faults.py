@@ -23,7 +23,6 @@ import pytest
 
 from motionctl import so3
 from motionctl.clock import RealClock, VirtualClock
-from motionctl.config import load_robot
 from motionctl.drivers import mycobot_codec as codec
 from motionctl.drivers.mock import MockRobot
 from motionctl.errors import (ConnectionLost, EmergencyStop, MotionError, ProtectiveStop, RobotError,
@@ -111,7 +110,8 @@ class MockRig:
 
     FAULT_CYCLE = 100
     expected = {}
-    #: Silent: the reply to call N takes this long (a UR's watchdog would stop the arm after 0.1 s).
+    #: Silent: the reply to call N takes this long (longer than a UR's RTDE watchdog period, 0.2 s
+    #: at the driver's default 5 Hz: a real controller would have stopped the arm by then).
     SILENCE = {"virtual": 1.0, "real": 0.5}
 
     def __init__(self, clock_kind, traj):
