@@ -22,8 +22,9 @@ from __future__ import annotations
 import math
 
 from .errors import SafetyError
+from .so3 import quat_angle, quat_of_rotvec
 
-__all__ = ["LimitViolation", "SafetyMonitor", "non_finite", "rotvec_quat", "pose_distance", "check_start_pose"]
+__all__ = ["LimitViolation", "SafetyMonitor", "non_finite", "pose_distance", "check_start_pose"]
 
 
 class LimitViolation(SafetyError):
@@ -68,27 +69,11 @@ def non_finite(cycle, t, values, stage="safety"):
     return LimitViolation(cycle, t, "frame sum", math.nan, "finite", stage=stage, relation="but must be")
 
 
-def rotvec_quat(rx, ry, rz):
-    """Rotation vector (rad) -> unit quaternion ``(w, x, y, z)`` in plain floats."""
-    th = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if th < 1e-8:
-        n = 1.0 / math.sqrt(1.0 + 0.25 * th * th)
-        return n, 0.5 * rx * n, 0.5 * ry * n, 0.5 * rz * n
-    s = math.sin(0.5 * th) / th
-    return math.cos(0.5 * th), s * rx, s * ry, s * rz
-
-
-def _angle(q1, q2):
-    """Geodesic angle between the rotations of two unit quaternions, rad."""
-    d = abs(q1[0] * q2[0] + q1[1] * q2[1] + q1[2] * q2[2] + q1[3] * q2[3])
-    return 2.0 * math.acos(min(1.0, d))
-
-
 def pose_distance(a, b):
     """Translation (m) and rotation angle (rad) between poses ``[x, y, z, rx, ry, rz]``."""
     a = [float(v) for v in a]
     b = [float(v) for v in b]
-    return math.dist(a[:3], b[:3]), _angle(rotvec_quat(*a[3:]), rotvec_quat(*b[3:]))
+    return math.dist(a[:3], b[:3]), quat_angle(quat_of_rotvec(*a[3:]), quat_of_rotvec(*b[3:]))
 
 
 def check_start_pose(actual, start, tolerance=0.002, angle_tolerance=0.02):
@@ -170,7 +155,7 @@ class SafetyMonitor:
             self._prev = None
         else:
             p = [float(v) for v in pose]
-            self._prev = (p[0], p[1], p[2]) + rotvec_quat(*p[3:])
+            self._prev = (p[0], p[1], p[2]) + quat_of_rotvec(*p[3:])
 
     def _step_limits(self, slots):
         # Bound on |dq| <=> angle: |q1.q2| >= cos(angle / 2); computed once per slot count.
@@ -214,7 +199,7 @@ class SafetyMonitor:
         if pz < self.zmin or pz > self.zmax:
             raise LimitViolation(cycle, t, "workspace z", pz, f"[{self.zmin:g}, {self.zmax:g}]", "m",
                                  stage=self.stage, relation="is outside")
-        q = rotvec_quat(rx, ry, rz)
+        q = quat_of_rotvec(rx, ry, rz)
         prev = self._prev
         if prev is not None:
             lim = self._lim1 if slots == 1 else self._step_limits(slots)
@@ -255,8 +240,8 @@ class SafetyMonitor:
         if not d2 <= lim[0] * lim[0]:
             raise LimitViolation(cycle, t, "following error translation", math.sqrt(d2), lim[0], "m",
                                  stage=self.stage)
-        qa = rotvec_quat(arx, ary, arz)
+        qa = quat_of_rotvec(arx, ary, arz)
         if not abs(q[0] * qa[0] + q[1] * qa[1] + q[2] * qa[2] + q[3] * qa[3]) >= self._follow_cos:
-            raise LimitViolation(cycle, t, "following error rotation", _angle(q, qa), lim[1], "rad",
+            raise LimitViolation(cycle, t, "following error rotation", quat_angle(q, qa), lim[1], "rad",
                                  stage=self.stage)
 

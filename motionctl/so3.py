@@ -36,7 +36,7 @@ __all__ = [
     "quat_to_matrix", "matrix_to_quat", "rotvec_to_matrix", "matrix_to_rotvec",
     "quat_to_rotvec", "rotvec_to_quat", "quat_multiply", "continuous_rotvec",
     "rotation_angle", "angle_between", "geodesic", "nearest_rotation", "paper_newton",
-    "Projector", "check_matrices",
+    "Projector", "check_matrices", "quat_of_rotvec", "rotvec_of_quat", "quat_angle",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -293,6 +293,42 @@ def geodesic(R0, R1, s):
     s = np.asarray(s, dtype=float)
     rel = matrix_to_rotvec(np.swapaxes(R0, -1, -2) @ R1)
     return R0 @ rotvec_to_matrix(rel * s[..., None])
+
+
+# --------------------------------------------------------------------------------------------
+# one rotation in plain floats (drivers, simulators, checks inside the control cycle)
+# --------------------------------------------------------------------------------------------
+def quat_of_rotvec(rx, ry, rz):
+    """Unit quaternion ``(w, x, y, z)`` of one rotation vector (rad), in plain floats."""
+    th = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if th < 1e-8:
+        n = 1.0 / math.sqrt(1.0 + 0.25 * th * th)
+        return n, 0.5 * rx * n, 0.5 * ry * n, 0.5 * rz * n
+    s = math.sin(0.5 * th) / th
+    return math.cos(0.5 * th), s * rx, s * ry, s * rz
+
+
+def rotvec_of_quat(w, x, y, z):
+    """Rotation vector (angle in [0, pi]) of one unit quaternion ``(w, x, y, z)``, plain floats."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(n, w) / n
+    return k * x, k * y, k * z
+
+
+def quat_angle(q1, q2):
+    """Geodesic angle (rad, [0, pi]) between the rotations of two unit quaternions (w, x, y, z);
+    from the relative quaternion's parts (atan2), accurate near 0 and pi alike."""
+    a0, a1, a2, a3 = q1
+    b0, b1, b2, b3 = q2
+    w = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
+    x = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
+    y = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
+    z = a0 * b3 - a1 * b2 + a2 * b1 - a3 * b0
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
 
 
 # --------------------------------------------------------------------------------------------

@@ -43,6 +43,7 @@ import math
 
 import numpy as np
 
+from ..so3 import quat_of_rotvec, rotvec_of_quat
 from ..errors import ConnectionLost, EmergencyStop, ProtectiveStop, RobotError
 from .base import Robot
 
@@ -51,27 +52,6 @@ __all__ = ["MockRobot", "parse_faults", "FAULT_KINDS"]
 FAULT_KINDS = ("connection_lost", "protective_stop", "emergency_stop", "stall", "freeze", "interrupt")
 
 _OPTIONS = ("pose", "lookahead_time", "gain", "fault", "clock", "guide", "rate_hz", "host", "port")
-
-
-# -- scalar rotation helpers (pure floats: the mock runs inside the control cycle) ---------------
-def _rv2q(rx, ry, rz):
-    """Rotation vector -> unit quaternion (w, x, y, z)."""
-    th = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if th < 1e-8:
-        return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-    s = math.sin(0.5 * th) / th
-    return math.cos(0.5 * th), s * rx, s * ry, s * rz
-
-
-def _q2rv(w, x, y, z):
-    """Unit quaternion (w, x, y, z) -> rotation vector with angle in [0, pi]."""
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-12:
-        return 2.0 * x, 2.0 * y, 2.0 * z
-    k = 2.0 * math.atan2(n, w) / n
-    return k * x, k * y, k * z
 
 
 def _pose_tuple(pose, what="pose"):
@@ -133,11 +113,11 @@ def _circle_guide(radius=0.05, period=8.0, twist=0.3):
         x, y, z, rx, ry, rz = start
         a = w * t
         # Twist: compose the start rotation with a rotation about the base z axis.
-        qw, qx, qy, qz = _rv2q(rx, ry, rz)
+        qw, qx, qy, qz = quat_of_rotvec(rx, ry, rz)
         h = 0.5 * twist * math.sin(a)
         cw, sz = math.cos(h), math.sin(h)
         q = (cw * qw - sz * qz, cw * qx - sz * qy, cw * qy + sz * qx, cw * qz + sz * qw)
-        return (x + radius * (math.cos(a) - 1.0), y + radius * math.sin(a), z) + _q2rv(*q)
+        return (x + radius * (math.cos(a) - 1.0), y + radius * math.sin(a), z) + rotvec_of_quat(*q)
 
     return guide
 
@@ -209,7 +189,7 @@ class MockRobot(Robot):
             self.clock = RealClock()
         else:
             self.clock = options["clock"]
-        self._set_rest(pose[:3], _rv2q(*pose[3:]))
+        self._set_rest(pose[:3], quat_of_rotvec(*pose[3:]))
         self._t_last = self.clock.now()
         self.connected = False
         self.streaming = False
@@ -340,13 +320,13 @@ class MockRobot(Robot):
         now = self.clock.now()
         if self.in_freedrive and self._guide is not None:
             pose = _pose_tuple(self._guide(now - self._freedrive_t0, self._freedrive_start), "guide pose")
-            self._set_rest(pose[:3], _rv2q(*pose[3:]))
+            self._set_rest(pose[:3], quat_of_rotvec(*pose[3:]))
             self._t_last = now
             return np.array(pose)
         if now > self._t_last:
             self._advance(now)
         x = self._x
-        rx, ry, rz = _q2rv(x[3], x[4], x[5], x[6])
+        rx, ry, rz = rotvec_of_quat(x[3], x[4], x[5], x[6])
         return np.array((x[0], x[1], x[2], rx, ry, rz))
 
     def start_streaming(self) -> None:
@@ -395,7 +375,7 @@ class MockRobot(Robot):
         px, py, pz, rx, ry, rz = pose
         u = self._u
         u[0], u[1], u[2] = px, py, pz
-        u[3], u[4], u[5], u[6] = _rv2q(rx, ry, rz)
+        u[3], u[4], u[5], u[6] = quat_of_rotvec(rx, ry, rz)
         self.streaming = True
         self._cycle = k + 1
         self._cmd_t.append(now)
@@ -426,7 +406,7 @@ class MockRobot(Robot):
         self.stop()
         x = self._x
         dist = math.dist(x[:3], target[:3])
-        qt = _rv2q(*target[3:])
+        qt = quat_of_rotvec(*target[3:])
         dot = abs(sum(a * b for a, b in zip(x[3:], qt)))
         angle = 2.0 * math.acos(min(1.0, dot))
         lim = self.config.limits
@@ -452,7 +432,7 @@ class MockRobot(Robot):
                 self.stop()
             self._freedrive_t0 = self.clock.now()
             x = self._x
-            self._freedrive_start = tuple(x[:3]) + _q2rv(*x[3:])
+            self._freedrive_start = tuple(x[:3]) + rotvec_of_quat(*x[3:])
             self.in_freedrive = True
         else:
             self.in_freedrive = False
@@ -464,7 +444,7 @@ class MockRobot(Robot):
         if not self.in_freedrive:
             raise RobotError("mock: the arm only moves by hand in freedrive")
         p = _pose_tuple(pose)
-        self._set_rest(p[:3], _rv2q(*p[3:]))
+        self._set_rest(p[:3], quat_of_rotvec(*p[3:]))
 
     def unlock_protective_stop(self) -> None:
         """Clear a protective stop (an emergency stop or a lost link stays)."""

@@ -30,7 +30,9 @@ from __future__ import annotations
 
 import math
 
-from .kinematics import IKError, URKinematics, quat_to_rotvec, rotvec_to_quat
+from motionctl.so3 import quat_angle, quat_of_rotvec, rotvec_of_quat
+
+from .kinematics import IKError, URKinematics
 
 __all__ = ["Arm", "IKError"]
 
@@ -82,11 +84,6 @@ def _slerp(q0, q1, s):
     return w * n, x * n, y * n, z * n
 
 
-def _quat_angle(q0, q1):
-    d = abs(q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3])
-    return 2.0 * math.acos(min(1.0, d))
-
-
 def _quat_delta_rotvec(q_new, q_old):
     """Rotation vector of ``q_new * conj(q_old)`` (base-frame rotation from old to new)."""
     w1, x1, y1, z1 = q_new
@@ -96,7 +93,7 @@ def _quat_delta_rotvec(q_new, q_old):
     x = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
     y = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
     z = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
-    return quat_to_rotvec(w, x, y, z)
+    return rotvec_of_quat(w, x, y, z)
 
 
 class Arm:
@@ -131,7 +128,7 @@ class Arm:
         self.q, self.qd = q, [0.0] * 6
         self.q_set, self.qd_set = list(q), [0.0] * 6
         self.pose = self.pose_set = kinematics.forward(q)
-        self._quat = self._quat_set = rotvec_to_quat(*self.pose[3:])
+        self._quat = self._quat_set = quat_of_rotvec(*self.pose[3:])
         self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
         self.mode = "idle"
         self.moves_done = 0           # count of finished moves (the script waits on it)
@@ -194,9 +191,9 @@ class Arm:
         """
         self.kin.inverse(pose, self.q)  # preflight: the target itself must be reachable
         p0, q0 = self.pose[:3], self._quat
-        p1, q1 = tuple(pose[:3]), rotvec_to_quat(*pose[3:])
+        p1, q1 = tuple(pose[:3]), quat_of_rotvec(*pose[3:])
         length = math.dist(p0, p1)
-        angle = _quat_angle(q0, q1)
+        angle = quat_angle(q0, q1)
         v, a = max(float(v), 1e-6), max(float(a), 1e-6)
         measure = length if length > 1e-7 else angle   # pure rotations: v, a read as rad/s, rad/s^2
         T, ta = _trapezoid(measure, v, a)
@@ -279,7 +276,7 @@ class Arm:
         self.q, self.q_set = q, list(q)
         self.qd, self.qd_set = [0.0] * 6, [0.0] * 6
         self.pose = self.pose_set = self.kin.forward(q)
-        self._quat = self._quat_set = rotvec_to_quat(*self.pose[3:])
+        self._quat = self._quat_set = quat_of_rotvec(*self.pose[3:])
         self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
         if self.mode != "teach":
             self.mode = "idle"
@@ -323,7 +320,7 @@ class Arm:
             s = _trapezoid_distance(t, T, ta, measure, a) / measure if measure > 0 else 1.0
             p = tuple(p0[i] + s * (p1[i] - p0[i]) for i in range(3))
             qt = _slerp(q0, q1, s)
-            pose = p + quat_to_rotvec(*qt)
+            pose = p + rotvec_of_quat(*qt)
             self._move = self._move[:9] + (t, target)
             self.q = self.kin.inverse(pose, self.q)
         elif mode == "movej":
@@ -351,9 +348,9 @@ class Arm:
             if kind == "l":
                 p = self.pose
                 w = cur[3:]
-                dq = rotvec_to_quat(w[0] * dt, w[1] * dt, w[2] * dt)
+                dq = quat_of_rotvec(w[0] * dt, w[1] * dt, w[2] * dt)
                 qn = _qmul(dq, self._quat)
-                pose = (p[0] + cur[0] * dt, p[1] + cur[1] * dt, p[2] + cur[2] * dt) + quat_to_rotvec(*qn)
+                pose = (p[0] + cur[0] * dt, p[1] + cur[1] * dt, p[2] + cur[2] * dt) + rotvec_of_quat(*qn)
                 self.q = self.kin.inverse(pose, self.q)
             else:
                 self.q = [qi + v * dt for qi, v in zip(self.q, cur)]
@@ -364,8 +361,8 @@ class Arm:
             f = (t1 - t) - (t1 * t1 - t * t) / (2.0 * T)
             if linear:
                 p = self.pose
-                dq = rotvec_to_quat(v0[3] * f, v0[4] * f, v0[5] * f)
-                pose = (p[0] + v0[0] * f, p[1] + v0[1] * f, p[2] + v0[2] * f) + quat_to_rotvec(*_qmul(dq, self._quat))
+                dq = quat_of_rotvec(v0[3] * f, v0[4] * f, v0[5] * f)
+                pose = (p[0] + v0[0] * f, p[1] + v0[1] * f, p[2] + v0[2] * f) + rotvec_of_quat(*_qmul(dq, self._quat))
                 self.q = self.kin.inverse(pose, self.q)
             else:
                 self.q = [qi + v * f for qi, v in zip(self.q, v0)]
@@ -399,13 +396,13 @@ class Arm:
         dt = self.dt
         self.qd = [(b - a) / dt for a, b in zip(q_old, self.q)]
         pose = self.kin.forward(self.q)
-        qt = rotvec_to_quat(*pose[3:])
+        qt = quat_of_rotvec(*pose[3:])
         lin = tuple((b - a) / dt for a, b in zip(self.pose[:3], pose[:3]))
         ang = tuple(w / dt for w in _quat_delta_rotvec(qt, self._quat))
         self.pose, self._quat, self.tcp_speed = pose, qt, lin + ang
         if set_point:
             pose_s = self.kin.forward(self.q_set)
-            qs = rotvec_to_quat(*pose_s[3:])
+            qs = quat_of_rotvec(*pose_s[3:])
             lin = tuple((b - a) / dt for a, b in zip(self.pose_set[:3], pose_s[:3]))
             ang = tuple(w / dt for w in _quat_delta_rotvec(qs, self._quat_set))
             self.pose_set, self._quat_set, self.tcp_speed_set = pose_s, qs, lin + ang

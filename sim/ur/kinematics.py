@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import math
 
+from motionctl.so3 import quat_of_rotvec, rotvec_of_quat
+
 __all__ = ["URKinematics", "rotvec_to_matrix", "matrix_to_rotvec", "quat_to_matrix",
-           "matrix_to_quat", "rotvec_to_quat", "quat_to_rotvec", "IKError"]
+           "matrix_to_quat", "IKError"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -79,29 +81,9 @@ def quat_to_matrix(w, x, y, z):
             2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
 
 
-def rotvec_to_quat(rx, ry, rz):
-    """Rotation vector -> unit quaternion (w, x, y, z)."""
-    th = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if th < 1e-8:
-        return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-    s = math.sin(0.5 * th) / th
-    return math.cos(0.5 * th), s * rx, s * ry, s * rz
-
-
-def quat_to_rotvec(w, x, y, z):
-    """Unit quaternion (w, x, y, z) -> rotation vector with angle in [0, pi]."""
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        return 2.0 * x, 2.0 * y, 2.0 * z
-    k = 2.0 * math.atan2(s, w) / s
-    return k * x, k * y, k * z
-
-
 def matrix_to_rotvec(R):
     """Row-major rotation matrix -> rotation vector, angle in [0, pi]."""
-    return quat_to_rotvec(*matrix_to_quat(R))
+    return rotvec_of_quat(*matrix_to_quat(R))
 
 
 # ------------------------------------------------------------------------ DH kinematics
