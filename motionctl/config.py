@@ -115,6 +115,30 @@ def _number(table, key, path, section, positive=True):
     return float(v)
 
 
+def read_toml(path, what="program") -> dict:
+    """Read a TOML file; every failure is a one-line :class:`ProgramError` naming the file.
+
+    Parameters
+    ----------
+    path : str or path
+    what : str
+        What the file is, for the message (``"no such program file"``).
+    """
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ProgramError(f"no such {what} file", path) from None
+    except IsADirectoryError:
+        raise ProgramError(f"is a folder, not a {what} file", path) from None
+    except OSError as e:
+        raise ProgramError(f"cannot read: {e.strerror}", path) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ProgramError(f"invalid TOML: {e}", path) from None
+    except UnicodeDecodeError as e:
+        raise ProgramError(f"not UTF-8 text: {e}", path) from None
+
+
 def load_robot(name_or_path) -> RobotConfig:
     """Read a robot config by name (``"ur5e"``) or by path to a ``.toml`` file.
 
@@ -130,15 +154,7 @@ def load_robot(name_or_path) -> RobotConfig:
         path = configs_dir() / "robots" / f"{s}.toml"
         if not path.is_file():
             raise ProgramError(f"unknown robot {s!r}; known: {', '.join(robot_names()) or 'none'}")
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise ProgramError("no such robot config file", path) from None
-    except OSError as e:
-        raise ProgramError(f"cannot read: {e.strerror}", path) from None
-    except tomllib.TOMLDecodeError as e:
-        raise ProgramError(f"invalid TOML: {e}", path) from None
+    doc = read_toml(path, "robot config")
 
     lim = doc.get("limits", {})
     ws = doc.get("workspace", {})

@@ -52,13 +52,8 @@ from pathlib import Path
 import numpy as np
 
 from . import so3
-from .config import Limits, RobotConfig, load_robot
+from .config import Limits, RobotConfig, load_robot, read_toml
 from .errors import ProgramError, RotationError
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib  # type: ignore
 
 __all__ = ["Program", "Waypoint", "load_program", "QUAT_NORM_TOL", "AXES_TOL"]
 
@@ -534,19 +529,7 @@ def load_program(path) -> Program:
         message names the file, the entry (e.g. ``waypoints[3].quaternion``) and the value.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise ProgramError("no such program file", path) from None
-    except IsADirectoryError:
-        raise ProgramError("is a folder, not a program file", path) from None
-    except OSError as e:
-        raise ProgramError(f"cannot read: {e.strerror}", path) from None
-    except tomllib.TOMLDecodeError as e:
-        raise ProgramError(f"invalid TOML: {e}", path) from None
-    except UnicodeDecodeError as e:
-        raise ProgramError(f"not UTF-8 text: {e}", path) from None
+    doc = read_toml(path, "program")
 
     _check_keys(doc, _TOP_KEYS, path, "")
     if "robot" not in doc:
