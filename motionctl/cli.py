@@ -205,10 +205,11 @@ def cmd_inspect(args) -> int:
     except (OSError, KeyError, ValueError) as e:
         raise MotionError(f"{args.log_file}: not a motionctl run log ({e})") from None
     meta = log.meta
-    print(f"run: {meta.get('status', '?')}, {log.n} cycles, robot {meta.get('robot', '?')}, "
-          f"{meta.get('clock', '?')} clock" + (f"\n  stopped by: {meta['error']}" if meta.get("error") else ""))
-    print(log.timing())
-    print(log.tracking())
+    if not args.quiet:
+        print(f"run: {meta.get('status', '?')}, {log.n} cycles, robot {meta.get('robot', '?')}, "
+              f"{meta.get('clock', '?')} clock" + (f"\n  stopped by: {meta['error']}" if meta.get("error") else ""))
+        print(log.timing())
+        print(log.tracking())
     if args.plot:
         from .plot import plot_run
         plot_run(log, args.plot, title=str(args.log_file))
@@ -303,6 +304,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_outputs(args):
+    """Refuse output files whose folder is missing or not writable (``--log``, ``--csv``,
+    ``--plot``, ``--out``), naming the option and the path."""
+    for opt in ("log", "csv", "plot", "out"):
+        path = getattr(args, opt, None)
+        if not path or (opt == "out" and args.command == "teach"):
+            continue                     # teach --out is checked (atomically) by the save
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise MotionError(f"--{opt} {path}: no such folder {folder}")
+        if not os.access(folder, os.W_OK):
+            raise MotionError(f"--{opt} {path}: folder {folder} is not writable")
+        if os.path.isdir(path):
+            raise MotionError(f"--{opt} {path}: is a folder")
+
+
 def _require_matplotlib():
     try:
         import matplotlib  # noqa: F401
@@ -317,10 +334,15 @@ def _one_line(e) -> str:
 
 def main(argv=None) -> int:
     """Run the CLI; return the exit status (0 ok, 1 error, 2 usage, 130 interrupted)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.quiet and args.verbose:
+        parser.error("argument -v/--verbose: not allowed with argument -q/--quiet")
     try:
+        # before any work: an output that cannot be written must not fail after the arm moved
+        _check_outputs(args)
         if getattr(args, "plot", None):
-            _require_matplotlib()          # before any work: a plot asked for must not fail late
+            _require_matplotlib()
         return args.func(args)
     except MotionError as e:
         if args.verbose:

@@ -125,6 +125,10 @@ class ControlLoop:
     precheck : bool, optional
         Before streaming, run the cycle's sample -> project -> checks over every slot without
         the robot, so a violation is refused before the arm moves (default True).
+    max_late : float, optional
+        A cycle that wakes more than this late (s) ends the run with a :class:`SafetyError`
+        before it sends anything: after such a stall the arm has stopped following, and
+        skipping ahead would command a jump (default the larger of 0.1 s and 3 periods).
     settle : bool, optional
         After the last slot, keep commanding the end pose until the arm stands there (within
         ``settle_tolerance``) or ``settle_timeout`` passes, then stop (default True). A servo
@@ -144,7 +148,7 @@ class ControlLoop:
     def __init__(self, trajectory, robot, clock=None, *, log_path=None, csv_path=None,
                  move_to_start=False, start_tolerance=0.002, start_angle_tolerance=0.02,
                  approach_speed=None, approach_acceleration=None, margin=1.1, following="auto",
-                 precheck=True, settle=True, settle_tolerance=(0.0005, 0.005), settle_timeout=None,
+                 precheck=True, max_late=None, settle=True, settle_tolerance=(0.0005, 0.005), settle_timeout=None,
                  progress=None, progress_every=0.1):
         self.trajectory = trajectory
         self.robot = robot
@@ -170,6 +174,7 @@ class ControlLoop:
         self._following = following
         self.following = self._auto_following() if following == "auto" else following
         self.margin = float(margin)
+        self.max_late = max(0.1, 3.0 * self.period) if max_late is None else float(max_late)
         self.settle_tolerance = tuple(float(x) for x in settle_tolerance)
         if settle:
             timeout = max(0.5, 10.0 * self._servo_lag()) if settle_timeout is None else float(settle_timeout)
@@ -325,6 +330,7 @@ class ControlLoop:
         dt, T, N = self.period, self.duration, self.n_slots - 1
         last = N + self.settle_slots          # slots past N hold the end pose until it is reached
         tol_p, tol_a = self.settle_tolerance
+        max_late = self.max_late
         log = self.log
         Lslot, Lt, Lwall, Llate, Lcomp, Lbusy, Lcmd, Lact = (
             log.slot, log.t, log.wall, log.late, log.compute, log.busy, log.cmd, log.act)
@@ -344,6 +350,9 @@ class ControlLoop:
                 w = now()
                 late = w - sched
                 if late >= dt:
+                    if late > max_late:
+                        # the stream was interrupted (a stalled link or host): stop, don't jump
+                        raise LimitViolation(i, k * dt if k < N else T, "cycle wake-up delay", late, max_late, "s")
                     # overrun: jump to the slot we are in (never past the last one)
                     k = min(last if k >= N else N, k + int(late / dt + 1e-9))
                     sched = t0 + k * dt

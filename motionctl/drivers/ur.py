@@ -268,6 +268,15 @@ class URRobot(Robot):
         if bits & _BIT_PROTECTIVE:
             raise ProtectiveStop(f"ur: the arm at {self.host} is in a protective stop (safety status 0x{bits:x})")
 
+    def _state_flows(self, timeout):
+        """Whether a new controller state arrives within ``timeout`` s (normally one period)."""
+        ts, end = self._r.getTimestamp(), time.monotonic() + timeout
+        while self._r.getTimestamp() == ts:
+            if time.monotonic() > end or not self._r.isConnected():
+                return False
+            time.sleep(0.0005)
+        return True
+
     def _refused(self, what):
         """A command returned False: name the reason.
 
@@ -373,6 +382,12 @@ class URRobot(Robot):
             self._streaming = False
             raise ConnectionLost(f"ur: cannot stop: the connection to {self.host} is lost "
                                  "(the controller's watchdog stops the arm)")
+        if not self._state_flows(self.stale_timeout):
+            # servoStop waits for the script's answer: against a silent controller it would
+            # block (for minutes, inside ur_rtde). The watchdog stops the arm on its own.
+            self._streaming = False
+            raise ConnectionLost(f"ur: cannot stop: no state from the controller at {self.host} for "
+                                 f"{self.stale_timeout:.2f} s (the controller's watchdog stops the arm)")
         try:
             if self._c.isProgramRunning() and not self.in_freedrive:
                 self._c.servoStop(self.stop_deceleration)
