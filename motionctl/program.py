@@ -59,6 +59,9 @@ __all__ = ["Program", "Waypoint", "load_program", "QUAT_NORM_TOL", "AXES_TOL"]
 
 #: A quaternion's norm must be within this of 1 (it is then normalized).
 QUAT_NORM_TOL = 1e-3
+#: A rotation vector longer than this (rad) is refused: two full turns; a stream's continuous
+#: rotation vectors may pass 2 pi, but degrees written under ``angle = "rad"`` mostly exceed it.
+MAX_ROTVEC = 4 * math.pi
 #: Axis vectors: max |A^T A - I| (A = the columns x_axis, y_axis, z_axis) must not exceed this.
 AXES_TOL = 1e-6
 
@@ -209,8 +212,14 @@ def _waypoint_frame(w: Waypoint, i, length, angle, path):
     entry = f"waypoints[{i}]"
     if w.pose is not None:
         p = np.array(w.pose[:3]) * length
-        R = so3.rotvec_to_matrix(np.array(w.pose[3:]) * angle)
-        return p, R
+        rv = np.array(w.pose[3:]) * angle
+        theta = float(np.linalg.norm(rv))
+        if theta > MAX_ROTVEC:
+            # two full turns and more: almost surely degrees written under angle = "rad"
+            hint = ": are these degrees? (units.angle = \"rad\")" if angle == 1.0 else ""
+            raise _err(f"rotation vector {list(w.pose[3:])} turns {math.degrees(theta):.0f} degrees, more "
+                       f"than two full turns{hint}", path, f"{entry}.pose")
+        return p, so3.rotvec_to_matrix(rv)
     p = np.array(w.position) * length
     if w.quaternion is not None:
         q = np.array(w.quaternion)

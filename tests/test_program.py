@@ -249,3 +249,16 @@ def test_from_frame_and_replace():
     assert np.allclose(prog.rotations[0], R, atol=1e-15)
     with pytest.raises(ProgramError, match="degree"):
         prog.replace(degree=7)
+
+
+def test_degrees_written_under_rad_are_refused(tmp_path):
+    from motionctl.program import load_program
+    text = ('robot = "ur5e"\nunits = { length = "m", angle = "rad" }\n'
+            '[[waypoints]]\npose = [0.4, 0.0, 0.3, 0.0, 180.0, 0.0]\n'
+            '[[waypoints]]\npose = [0.4, 0.1, 0.3, 0.0, 3.14159, 0.0]\n')
+    path = tmp_path / "deg.toml"
+    path.write_text(text)
+    with pytest.raises(ProgramError, match=r"waypoints\[0\]\.pose.*180\.0.*degrees\?"):
+        load_program(path)
+    path.write_text(text.replace("180.0", "7.0"))          # 7 rad: past 2 pi, a continuous stream's
+    assert len(load_program(path).waypoints) == 2
