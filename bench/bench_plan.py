@@ -1,6 +1,6 @@
 """Planner benchmarks; every figure is measured in this run, ratios against scipy in this run.
 
-    python bench/bench_planner.py
+    python bench/bench_plan.py
 
 1. plan() of 1,000 key poses, preflight included (target < 0.2 s).
 2. 30,000 exact frames (60 s at 500 Hz) in one call: FrameSpline.frames (B-spline + projection

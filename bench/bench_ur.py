@@ -1,7 +1,7 @@
 """Benchmark: the real ur_rtde client streams servoL to the simulated UR controller at 500 Hz.
 
-    python bench/bench_ur_stream.py                  # 60 s (the acceptance run)
-    python bench/bench_ur_stream.py --seconds 10     # shorter
+    python bench/bench_ur.py                  # 60 s (the acceptance run)
+    python bench/bench_ur.py --seconds 10     # shorter
 
 The simulated controller (sim.ur, its own process, on 127.0.0.31 by default) is driven through
 motionctl's URRobot driver, i.e. RTDEControlInterface.servoL plus the driver's per-cycle link
