@@ -85,9 +85,10 @@ def check_matrices(B, name="B", require_positive_det=True):
     return B
 
 
-def _det_error(name, i, det):
+def _det_error(name, i, det, scaled=False):
     return RotationError(
-        f"{name}{list(i) if i else ''} has det = {det:.6g} <= 0: a reflection or singular"
+        f"{name}{list(i) if i else ''} has det{' (at unit scale)' if scaled else ''} = {det:.6g}"
+        " <= 0: a reflection or singular"
         " matrix has no nearest proper rotation (are the key poses right-handed and close"
         " enough together?)")
 
@@ -431,6 +432,31 @@ def _compose(q0, d):
 
 _STEP_TOL = 1e-8     # a Newton step this small leaves an error ~1e-16 (quadratic convergence)
 _MARGIN = 1e-6       # definiteness margin, relative to 1 + |tr L|
+# det(B) outside this range: B is far from unit scale (or far from a rotation). The nearest
+# rotation of s B (s > 0) is that of B, so such matrices are first brought to a rotation's
+# Frobenius norm sqrt(3): det(1e-150 R) underflows to 0 and det(1e200 R) overflows, and the
+# margins and Shepperd's pivot assume unit scale.
+_DET_LO, _DET_HI = 1e-6, 1e6
+
+
+def _unit_scale(b):
+    """Matrices as 9 row-major arrays, each scaled to Frobenius norm sqrt(3) (zero ones kept)."""
+    m = np.abs(b).max(axis=0)
+    b = b / np.where(m > 0, m, 1.0)            # first to max |entry| 1: the squares cannot overflow
+    n = np.sqrt(np.einsum("ij,ij->j", b, b) / 3.0)
+    return b / np.where(n > 0, n, 1.0)
+
+
+def _unit_scale9(B):
+    """One matrix (9 floats) scaled to Frobenius norm sqrt(3); unchanged if zero or non-finite."""
+    if not all(math.isfinite(x) for x in B):
+        return B
+    m = max(abs(x) for x in B)
+    if m == 0.0:
+        return B
+    B = tuple(x / m for x in B)
+    n = math.sqrt(sum(x * x for x in B) / 3.0)
+    return tuple(x / n for x in B)
 
 
 # --------------------------------------------------------------------------------------------
@@ -462,7 +488,7 @@ def _nearest_chunk(b, R0, max_steps):
         steps += 1
     m1, m2, m3 = minors
     mg = _MARGIN * (np.abs(K[0]) + 1.0)
-    ok = (step <= _STEP_TOL) & (m1 > mg) & (m2 > mg * mg) & (m3 > mg ** 3)
+    ok = (step <= _STEP_TOL) & (m1 > mg) & (m2 > mg * mg) & (m3 > mg * mg * mg)
     q = _compose(q0, d)
     inv = 1.0 / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return tuple(c * inv for c in q), ok, steps
@@ -519,17 +545,27 @@ def nearest_rotation(B, reference=None, *, max_steps=8, return_info=False):
     flat = B.reshape(-1, 3, 3)
     if reference is not None:
         R0 = check_matrices(reference, "reference")
-        R0 = np.broadcast_to(R0, shape).reshape(-1, 3, 3)
+        try:
+            R0 = np.broadcast_to(R0, shape).reshape(-1, 3, 3)
+        except ValueError:
+            raise RotationError(f"reference of shape {R0.shape} does not broadcast to B's shape "
+                                f"{shape}") from None
     C = np.empty_like(flat)
     steps = nbad = 0
     # Work in slices whose ~60 temporaries stay in cache: about 1.7x faster than one pass.
     for i in range(0, len(flat), _CHUNK):
         sl = slice(i, i + _CHUNK)
         b = np.ascontiguousarray(flat[sl].reshape(-1, 9).T)
-        det = _det9(b)
+        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+            det0 = det = _det9(b)
+        if not ((det > _DET_LO) & (det < _DET_HI)).all():
+            b = _unit_scale(b)
+            det = _det9(b)
         if not (det > 0).all():
             j = int(np.flatnonzero(~(det > 0))[0])
-            raise _det_error("B", _index(i + j, shape[:-2]), det[j])
+            d0 = det0[j]          # as given, unless it under- or overflowed
+            raise _det_error("B", _index(i + j, shape[:-2]), d0 if np.isfinite(d0) and d0 != 0 else det[j],
+                             scaled=not (np.isfinite(d0) and d0 != 0))
         q, ok, n = _nearest_chunk(b, None if reference is None else R0[sl], max_steps)
         out = C[sl]
         for e, r in enumerate(_quat_rows(q)):
@@ -726,8 +762,11 @@ class Projector:
         """
         b11, b21, b31, b12, b22, b32, b13, b23, b33 = b
         B = (b11, b12, b13, b21, b22, b23, b31, b32, b33)
-        if not _det9(B) > 0:        # also catches NaN
-            raise RotationError(f"pseudo frame has det <= 0 or a non-finite entry: {list(b)}")
+        det = _det9(B)
+        if not _DET_LO < det < _DET_HI:      # far from unit scale, or bad (see _DET_LO)
+            B = _unit_scale9(B)
+            if not _det9(B) > 0:             # also catches NaN
+                raise RotationError(f"pseudo frame has det <= 0 or a non-finite entry: {list(b)}")
         h = self._hist
         if h:
             K = _chart_horn(B, self._p)
@@ -747,8 +786,11 @@ class Projector:
         """Newton from ``d`` in chart ``p``; store and return True if converged and certified."""
         mg = _MARGIN * (abs(K[0]) + 1.0)
         for n in range(1, self.max_steps + 1):
-            dn, (m1, m2, m3) = _newton_solve(K, d)
-            if not (m1 > mg and m2 > mg * mg and m3 > mg ** 3):
+            try:
+                dn, (m1, m2, m3) = _newton_solve(K, d)
+            except ZeroDivisionError:    # f I - Kd exactly singular: not at a strict maximum
+                return False
+            if not (m1 > mg and m2 > mg * mg and m3 > mg * mg * mg):
                 return False      # not near the maximum: restart
             step = abs(dn[0] - d[0]) + abs(dn[1] - d[1]) + abs(dn[2] - d[2])
             d = dn
