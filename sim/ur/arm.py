@@ -119,6 +119,10 @@ class Arm:
         Linear (m/s) and angular (rad/s) TCP velocity, base frame.
     mode : str
         ``idle``, ``servo``, ``movel``, ``movej``, ``speedl``, ``speedj``, ``stopping``, ``teach``.
+    time_scale : float
+        The speed slider (0..1): linear and joint moves (movel, movej, move paths) advance along
+        their trajectory at this fraction of real time, as the controller's time scaling does.
+        Servo and speed modes and stops are not scaled.
     """
 
     def __init__(self, kinematics: URKinematics, dt: float, q0=None):
@@ -131,6 +135,8 @@ class Arm:
         self._quat = self._quat_set = quat_of_rotvec(*self.pose[3:])
         self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
         self.mode = "idle"
+        self.time_scale = 1.0
+        self._resting = True          # idle with zero velocities (False: zero them next tick)
         self.moves_done = 0           # count of finished moves (the script waits on it)
         self._servo_u = list(q)
         self._servo_coef = None
@@ -146,6 +152,24 @@ class Arm:
         if self.mode in ("movel", "movej", "speedl", "speedj", "stopping"):
             return True
         return max(abs(v) for v in self.qd) > 1e-9
+
+    @property
+    def flange_pose(self):
+        """The flange pose (the TCP pose without the tool offset)."""
+        return self.kin.forward_flange(self.q)
+
+    @property
+    def target(self):
+        """Where the active motion is heading: the move's or servo's target TCP pose, else the
+        set point."""
+        m = self._move
+        if self.mode == "movel" and m is not None:
+            return tuple(m[10])
+        if self.mode == "movej" and m is not None:
+            return self.kin.forward(m[8])
+        if self.mode == "servo":
+            return self.kin.forward(self._servo_u)
+        return tuple(self.pose_set)
 
     def ik(self, pose, q_near=None):
         """Joint angles for a flange pose, nearest ``q_near`` (default: the actual joints)."""
@@ -269,6 +293,21 @@ class Arm:
             raise RuntimeError("the arm only moves by hand in freedrive (teach mode)")
         self._hand = self.kin.inverse(pose, self.q)
 
+    def set_tcp(self, tcp):
+        """Make ``tcp`` the active tool offset (URScript ``set_tcp``): the joints stay, the TCP
+        pose (actual and set point) moves with the tool.
+
+        Raises
+        ------
+        ValueError
+            Not 6 finite numbers.
+        """
+        self.kin.set_tcp(tcp)
+        self.pose = self.kin.forward(self.q)
+        self._quat = quat_of_rotvec(*self.pose[3:])
+        self.pose_set = self.kin.forward(self.q_set)
+        self._quat_set = quat_of_rotvec(*self.pose_set[3:])
+
     def set_joints(self, q):
         """Teleport to joint angles ``q`` at rest (test setup only)."""
         q = list(map(float, q))
@@ -298,7 +337,13 @@ class Arm:
         mode = self.mode
         q_old = self.q
         if mode == "idle":
+            if not self._resting:
+                # the tick after a move ends: its last step's velocity is not the arm's any more
+                self.qd = self.qd_set = [0.0] * 6
+                self.tcp_speed = self.tcp_speed_set = (0.0,) * 6
+                self._resting = True
             return
+        self._resting = False
         if mode == "servo":
             _, e1, e2, c = self._servo_coef
             u, y, x = self._servo_u, self.q_set, self.q
@@ -311,7 +356,7 @@ class Arm:
             return
         if mode == "movel":
             (_, p0, p1, q0, q1, measure, T, ta, a, t, target) = self._move
-            t += dt
+            t += dt * self.time_scale
             if t >= T:
                 q = self.kin.inverse(target, self.q)
                 self._move = None
@@ -325,7 +370,7 @@ class Arm:
             self.q = self.kin.inverse(pose, self.q)
         elif mode == "movej":
             (_, q0, delta, measure, T, ta, a, t, target) = self._move
-            t += dt
+            t += dt * self.time_scale
             if t >= T:
                 self._move = None
                 self._finish_move(list(target), q_old)

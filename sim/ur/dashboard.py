@@ -1,8 +1,16 @@
 """The dashboard server's command language (port 29999): one text line in, one line out.
 
 Replies are the ones a PolyScope 5 controller gives, so the ``ur_rtde`` dashboard client's
-checks pass (``stop`` -> ``Stopped``, ``unlock protective stop`` -> ``Protective stop
-releasing``, ``PolyscopeVersion`` with a dotted version, a digits-only serial number, ...).
+checks pass (``stop`` -> ``Stopped``, ``play`` -> ``Starting program``, ``pause`` -> ``Pausing
+program``, ``load`` -> ``Loading program: ...``, ``unlock protective stop`` -> ``Protective
+stop releasing``, ``PolyscopeVersion`` with a dotted version, a digits-only serial number, ...);
+a command it does not know gets ``could not understand: '<command>'``.
+
+Programs: there is no file system, so ``load`` accepts any path ending in ``.urp`` (an empty
+program: ``play`` runs it until ``stop``, it moves nothing); ``play`` with nothing loaded, or
+with the arm not running / in a safety stop, fails (``Failed to execute: play``) as on a
+controller. ``pause`` pauses whatever program runs, the ur_rtde control script too (runtime
+state PAUSED, the arm stops), and ``play`` resumes it.
 
 Hidden ``sim ...`` commands (not on a real controller) inject faults and read the servo record
 when the simulator runs as a separate process::
@@ -57,8 +65,11 @@ def handle(sim, line):
     if cmd == "running":
         return f"Program running: {'true' if sim.program_running else 'false'}", False
     if cmd == "programstate":
-        name = sim.program_name or "<unnamed>"
-        return f"{'PLAYING' if sim.program_running else 'STOPPED'} {name}", False
+        if sim.program is not None:
+            state, name = ("PAUSED" if sim.paused else "PLAYING"), sim.program_name
+        else:
+            state, name = "STOPPED", _file_name(sim.loaded_program) or sim.program_name
+        return f"{state} {name or '<unnamed>'}", False
     if cmd == "robotmode":
         return f"Robotmode: {ROBOT_MODES.get(sim.robot_mode, 'UNKNOWN')}", False
     if cmd == "safetymode":
@@ -69,9 +80,9 @@ def handle(sim, line):
         sim.stop_program("dashboard: stop")
         return "Stopped", False
     if cmd == "play":
-        return "Failed to execute: play", False
+        return ("Starting program" if sim.play() else "Failed to execute: play"), False
     if cmd == "pause":
-        return "Failed to execute: pause", False
+        return ("Pausing program" if sim.pause() else "Failed to execute: pause"), False
     if cmd == "power on":
         return ("Powering on" if sim.power_on() else "Failed to execute: power on"), False
     if cmd == "power off":
@@ -89,22 +100,39 @@ def handle(sim, line):
     if cmd == "restart safety":
         return "Restarting safety", False
     if cmd == "get loaded program":
-        return "No program loaded", False
+        if sim.loaded_program is None:
+            return "No program loaded", False
+        return f"Loaded program: {sim.loaded_program}", False
     if cmd == "isprogramsaved":
-        return "false <unnamed>", False
+        # a loaded file is saved; PolyScope 5 answers in lower case (ur_rtde 1.6.5's
+        # isProgramSaved() looks for "True", so it reads False from a real e-Series too)
+        if sim.loaded_program is None:
+            return "false <unnamed>", False
+        return f"true {_file_name(sim.loaded_program)}", False
     if cmd == "shutdown":
         return "Shutting down", True
     if cmd.startswith("popup "):
         return "showing popup", False
+    if cmd == "addtolog":
+        return "No log message to add", False
     if cmd.startswith("addtolog "):
         return "Added log message", False
+    if cmd.startswith("load installation "):
+        return f"Loading installation: {raw[18:].strip()}", False
     if cmd.startswith("load "):
-        return f"File not found: {raw[5:].strip()}", False
+        path = raw[5:].strip()
+        if sim.load_program_file(path):
+            return f"Loading program: {path}", False
+        return f"File not found: {path}", False
     if cmd.startswith("setuserrole "):
         return f"Setting user role: {raw[12:].strip()}", False
     if cmd.startswith("sim "):
         return _hidden(sim, raw[4:].strip()), False
     return f"could not understand: '{raw}'", False
+
+
+def _file_name(path):
+    return path.replace("\\", "/").rsplit("/", 1)[-1] if path else None
 
 
 def _number(text, default=None):

@@ -7,9 +7,10 @@ Conventions
 -----------
 Standard DH parameters as Universal Robots publish them (``a``, ``d``, ``alpha`` per joint, m and
 rad, e.g. ``configs/robots/ur5e.toml``); joint ``i`` contributes
-``A_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``. The pose is the flange (no TCP offset) in the
-controller's base frame, ``[x, y, z, rx, ry, rz]`` with a rotation vector, the form URScript's
-``get_actual_tcp_pose()`` reports.
+``A_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``. A pose is ``[x, y, z, rx, ry, rz]`` (m, rotation
+vector) in the controller's base frame, the form URScript's ``get_actual_tcp_pose()`` reports:
+the TCP, i.e. the flange composed with the active tool offset (``set_tcp``; none by default,
+then the TCP is the flange).
 
 The inverse follows the usual decoupling for UR arms (K. P. Hawkins, "Analytic inverse
 kinematics for the Universal Robots UR-5/UR-10 arms", Georgia Tech, 2013): the wrist centre
@@ -25,7 +26,7 @@ import math
 from motionctl.so3 import quat_of_rotvec, rotvec_of_quat
 
 __all__ = ["URKinematics", "rotvec_to_matrix", "matrix_to_rotvec", "quat_to_matrix",
-           "matrix_to_quat", "IKError"]
+           "matrix_to_quat", "pose_to_transform", "transform_to_pose", "pose_trans", "IKError"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -86,6 +87,24 @@ def matrix_to_rotvec(R):
     return rotvec_of_quat(*matrix_to_quat(R))
 
 
+def pose_to_transform(pose):
+    """``[x, y, z, rx, ry, rz]`` -> rigid transform as a 3x4 row-major 12-tuple."""
+    R = rotvec_to_matrix(pose[3], pose[4], pose[5])
+    return (R[0], R[1], R[2], pose[0], R[3], R[4], R[5], pose[1], R[6], R[7], R[8], pose[2])
+
+
+def transform_to_pose(T):
+    """3x4 row-major rigid transform -> ``(x, y, z, rx, ry, rz)``."""
+    rv = matrix_to_rotvec((T[0], T[1], T[2], T[4], T[5], T[6], T[8], T[9], T[10]))
+    return (T[3], T[7], T[11]) + rv
+
+
+def pose_trans(p_from, p_from_to):
+    """URScript ``pose_trans``: the pose ``p_from_to`` (given in the frame ``p_from``) in the
+    base frame, i.e. the transform product ``p_from * p_from_to``."""
+    return transform_to_pose(_mul(pose_to_transform(p_from), pose_to_transform(p_from_to)))
+
+
 # ------------------------------------------------------------------------ DH kinematics
 
 def _dh(q, a, d, ca, sa):
@@ -139,6 +158,12 @@ class URKinematics:
     ValueError
         If the parameters do not have the UR structure (``a = [0, a2, a3, 0, 0, 0]``,
         ``alpha = [pi/2, 0, 0, pi/2, -pi/2, 0]``) the closed-form inverse relies on.
+
+    Notes
+    -----
+    :meth:`forward` and :meth:`inverse` work on the TCP, the flange composed with the active
+    tool offset (:meth:`set_tcp`, URScript ``set_tcp``; zero by default, then TCP = flange);
+    :meth:`forward_flange`, :meth:`forward_matrix` and :meth:`inverse_all` always on the flange.
     """
 
     def __init__(self, a, d, alpha):
@@ -156,6 +181,26 @@ class URKinematics:
         self._ca = [math.cos(x) for x in alpha]
         self._sa = [math.sin(x) for x in alpha]
         self.reach = abs(a[1]) + abs(a[2]) + d[3] + d[4] + d[5]
+        self.tcp = (0.0,) * 6
+        self._tcp_T = self._tcp_inv = None   # None: no offset (skip two matrix products a call)
+
+    def set_tcp(self, tcp):
+        """Make ``tcp`` (``[x, y, z, rx, ry, rz]`` in the flange frame) the active tool offset.
+
+        Raises
+        ------
+        ValueError
+            Not 6 finite numbers.
+        """
+        tcp = tuple(float(x) for x in tcp)
+        if len(tcp) != 6 or not all(math.isfinite(x) for x in tcp):
+            raise ValueError(f"a TCP offset needs 6 finite numbers, got {list(tcp)}")
+        self.tcp = tcp
+        if any(tcp):
+            self._tcp_T = pose_to_transform(tcp)
+            self._tcp_inv = _inv(self._tcp_T)
+        else:
+            self._tcp_T = self._tcp_inv = None
 
     @classmethod
     def from_config(cls, config):
@@ -175,11 +220,20 @@ class URKinematics:
             T = _mul(T, _dh(q[i], a[i], d[i], ca[i], sa[i]))
         return T
 
-    def forward(self, q):
+    def forward_flange(self, q):
         """Flange pose ``(x, y, z, rx, ry, rz)`` for joint angles ``q``."""
+        return transform_to_pose(self.forward_matrix(q))
+
+    def forward(self, q, tcp=None):
+        """TCP pose ``(x, y, z, rx, ry, rz)`` for joint angles ``q``: the flange composed with
+        ``tcp`` if given (URScript ``get_forward_kin(q, tcp)``), else with the active offset."""
         T = self.forward_matrix(q)
-        rv = matrix_to_rotvec((T[0], T[1], T[2], T[4], T[5], T[6], T[8], T[9], T[10]))
-        return (T[3], T[7], T[11]) + rv
+        if tcp is not None:
+            if any(tcp):
+                T = _mul(T, pose_to_transform(tcp))
+        elif self._tcp_T is not None:
+            T = _mul(T, self._tcp_T)
+        return transform_to_pose(T)
 
     # -- inverse -------------------------------------------------------------------------------
     def inverse_all(self, pose=None, *, matrix=None, q6_default=0.0):
@@ -199,11 +253,7 @@ class URKinematics:
         list of list of float
             Raw angles in (-pi, pi]; empty if the pose is out of reach.
         """
-        if matrix is None:
-            R = rotvec_to_matrix(pose[3], pose[4], pose[5])
-            T = (R[0], R[1], R[2], pose[0], R[3], R[4], R[5], pose[1], R[6], R[7], R[8], pose[2])
-        else:
-            T = matrix
+        T = pose_to_transform(pose) if matrix is None else matrix
         a2, a3 = self.a[1], self.a[2]
         d1, d4, d5, d6 = self.d[0], self.d[3], self.d[4], self.d[5]
         ca, sa = self._ca, self._sa
@@ -257,7 +307,7 @@ class URKinematics:
         Parameters
         ----------
         pose : sequence of 6 float
-            Flange pose ``[x, y, z, rx, ry, rz]``.
+            TCP pose ``[x, y, z, rx, ry, rz]`` (the flange's while no TCP offset is set).
         q_near : sequence of 6 float
             Reference joint angles (the current ones): picks the branch and the turn.
 
@@ -270,7 +320,11 @@ class URKinematics:
         IKError
             No solution.
         """
-        sols = self.inverse_all(pose, q6_default=q_near[5])
+        if self._tcp_inv is None:
+            sols = self.inverse_all(pose, q6_default=q_near[5])
+        else:
+            sols = self.inverse_all(matrix=_mul(pose_to_transform(pose), self._tcp_inv),
+                                    q6_default=q_near[5])
         if not sols:
             raise IKError(f"no inverse kinematics solution for pose {list(pose)}")
         best, best_d = None, math.inf

@@ -218,9 +218,15 @@ class InputRecipe:
         self.fields = tuple(fields)
 
     def unpack(self, body):
-        if len(body) != self.struct.size:
+        """The recipe's values from the front of ``body``.
+
+        Bytes beyond the recipe are ignored: ``ur_rtde`` packs every value a call was given,
+        whatever the recipe (``getForwardKinematics(q, [0] * 6)`` sends 12 doubles in a 6-double
+        recipe). A short body raises :class:`ProtocolError`.
+        """
+        if len(body) < self.struct.size:
             raise ProtocolError(f"input recipe {self.id} expects {self.struct.size} bytes, got {len(body)}")
-        return self.struct.unpack(body)
+        return self.struct.unpack_from(body)
 
 
 class Framer:

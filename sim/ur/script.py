@@ -24,8 +24,10 @@ from __future__ import annotations
 import re
 
 from .arm import IKError
+from .kinematics import pose_trans
 
-__all__ = ["ControlScript", "OtherProgram", "parse_program", "ScriptError", "REALTIME_COMMANDS"]
+__all__ = ["ControlScript", "OtherProgram", "URPProgram", "parse_program", "ScriptError",
+           "REALTIME_COMMANDS", "NOT_SIMULATED"]
 
 #: Command ids the script's main loop treats as real-time (process, then signal ready).
 REALTIME_COMMANDS = frozenset({24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
@@ -95,6 +97,38 @@ class OtherProgram:
         pass
 
 
+class URPProgram:
+    """A program file the dashboard loaded and played: runs until stopped, moves nothing."""
+
+    kind = "urp"
+
+    def __init__(self, path):
+        self.path = path
+        self.name = path.replace("\\", "/").rsplit("/", 1)[-1]
+
+    def start(self, ctl):
+        ctl.event(f"program {self.name!r} started (a loaded program file: runs until stopped, no motion)")
+
+    def tick(self, ctl):
+        return True
+
+    def stop(self, ctl):
+        pass
+
+
+#: Commands of the control script the simulator acknowledges without modelling them (the
+#: client's call returns; output registers keep their values), by id.
+NOT_SIMULATED = {
+    6: "force_mode", 7: "force_mode_stop", 8: "zero_ftsensor", 12: "servoc",
+    20: "force_mode_set_damping", 21: "force_mode_set_gain_scaling", 41: "jog start",
+    42: "jog stop", 51: "move_until_contact (no contact is ever sensed)",
+    56: "ft_rtde_input_enable", 57: "enable_external_ft_sensor", 59: "set_gravity",
+    62: "start_contact_detection", 66: "direct_torque", 67: "get_mass_matrix",
+    68: "get_coriolis_and_centrifugal_torques", 69: "get_target_joint_accelerations",
+    70: "get_jacobian", 71: "get_jacobian_time_derivative",
+}
+
+
 class ControlScript:
     """The state of one running ur_rtde control script.
 
@@ -128,6 +162,7 @@ class ControlScript:
         self.async_wr_count = 0
         self.async_op_id = 0
         self.commands = 0
+        self._reported = set()       # not-simulated command ids already reported
 
     # ---------------------------------------------------------------- registers
     def _i(self, ctl, k):
@@ -312,21 +347,76 @@ class ControlScript:
             self._out_vec(ctl, 0, arm.pose)
             return None
         if cmd == 44:                                    # get_forward_kin(q, tcp)
+            # the script reads the tcp from d6..d11 whatever the client sent: ur_rtde's
+            # getForwardKinematics(q) (no tcp) leaves there what an earlier call wrote
             q, tcp = self._vec(ctl, 0), self._vec(ctl, 6)
-            if any(tcp):
-                raise ScriptError("get_forward_kin(q, tcp): a non-zero tcp offset is not simulated")
-            self._out_vec(ctl, 0, arm.kin.forward(q))
+            self._out_vec(ctl, 0, arm.kin.forward(q, tcp))
             return None
         if cmd == 40:                                    # get_tcp_offset()
-            self._out_vec(ctl, 0, (0.0,) * 6)
+            self._out_vec(ctl, 0, arm.kin.tcp)
+            return None
+        if cmd == 29:                                    # set_tcp(pose)
+            try:
+                arm.set_tcp(self._vec(ctl, 0))
+            except ValueError as e:
+                raise ScriptError(f"set_tcp(): {e}") from None
+            ctl.event(f"set_tcp({list(arm.kin.tcp)})")
+            return None
+        if cmd == 58:                                    # get_actual_tool_flange_pose() (RT)
+            self._out_vec(ctl, 0, arm.flange_pose)
+            return None
+        if cmd == 39:                                    # pose_trans(p_from, p_from_to)
+            self._out_vec(ctl, 0, pose_trans(self._vec(ctl, 0), self._vec(ctl, 6)))
             return None
         if cmd == 47:                                    # is_steady()
             self._out_i(ctl, 1, 0 if arm.moving else 1)
             return None
+        if cmd == 27:                                    # get_actual_joint_positions_history (RT)
+            self._out_vec(ctl, 0, ctl.joint_history(self._i(ctl, 1)))
+            return None
+        if cmd == 38:                                    # get_joint_torques() (RT)
+            # the torques beyond what moving the arm itself needs: nothing pushes on it here
+            self._out_vec(ctl, 0, (0.0,) * 6)
+            return None
+        if cmd == 26:                                    # get_steptime() (RT)
+            ctl.out_double[self.of] = ctl.dt
+            return None
+        if cmd == 25:                                    # tool_contact() (RT): never in contact
+            self._out_i(ctl, 1, 0)
+            return None
+        if cmd == 28:                                    # get_target_waypoint()
+            self._out_vec(ctl, 0, arm.target)
+            return None
+        if cmd == 60 or cmd == 61:                       # get_inverse_kin_has_solution
+            try:
+                arm.ik(self._vec(ctl, 0), self._vec(ctl, 6) if cmd == 61 else None)
+                ok = 1
+            except IKError:
+                ok = 0
+            self._out_i(ctl, 1, ok)
+            return None
+        if cmd == 52 or cmd == 53:                       # freedrive_mode / end_freedrive_mode
+            arm.teach(cmd == 52)
+            ctl.event("freedrive_mode" if cmd == 52 else "end_freedrive_mode")
+            return None
+        if cmd == 54:                                    # get_freedrive_status()
+            self._out_i(ctl, 1, 1 if arm.mode == "teach" else 0)
+            return None
+        if cmd == 63 or cmd == 64:                       # stop / read contact detection
+            self._out_i(ctl, 1, 0)                       # no contact seen
+            return None
+        if cmd == 17 or cmd == 65:                       # set_payload / set_target_payload
+            mass, cog = self._d(ctl, 0), self._vec(ctl, 1, 3)
+            ctl.set_payload(mass, cog if any(cog) else None,
+                            self._vec(ctl, 4, 6) if cmd == 65 else None)
+            return None
         if cmd == 31:                                    # protective_stop()
             ctl.protective_stop("protective_stop() called by the program")
             return None
-        ctl.event(f"command {cmd} is not simulated: acknowledged without effect")
+        if cmd not in self._reported:                    # once: real-time ones repeat every tick
+            self._reported.add(cmd)
+            what = NOT_SIMULATED.get(cmd, "unknown command")
+            ctl.event(f"command {cmd} ({what}) is not simulated: acknowledged without effect")
         return None
 
     def _run_path(self, ctl, is_async):

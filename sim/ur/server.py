@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+from collections import deque
 import ipaddress
 import math
 import os
@@ -49,7 +50,7 @@ from motionctl.config import load_robot
 from . import dashboard, rtde
 from .arm import Arm, IKError
 from .kinematics import URKinematics
-from .script import ScriptError, parse_program
+from .script import ScriptError, URPProgram, parse_program
 
 __all__ = ["URSimulator", "URController", "ServoTarget", "main", "RTDE_PORT", "DASHBOARD_PORT",
            "SCRIPT_PORT"]
@@ -61,7 +62,8 @@ ServoTarget = collections.namedtuple(
     "ServoTarget", "t connection command pose speed acceleration time lookahead_time gain")
 
 # runtime_state values
-STOPPING, STOPPED, PLAYING = 0, 1, 2
+STOPPING, STOPPED, PLAYING, PAUSING, PAUSED = 0, 1, 2, 3, 4
+_HISTORY_TICKS = 1000           # joint positions kept for get_actual_joint_positions_history
 _TWO_PI = 2.0 * math.pi
 _MAX_PENDING = 1 << 20          # bytes queued for a client that does not read: then drop it
 
@@ -112,6 +114,7 @@ class _Conn:
         self.next_input_id = 1
         self.next_output_id = 1
         self.started = False
+        self.warned = set()        # keys of events already reported for this connection
         self.t_accept = time.monotonic()
 
     def send(self, data, droppable=False):
@@ -233,6 +236,17 @@ class URController:
         self.out_double = [0.0] * rtde.N_REGISTERS
         self.program = None
         self.program_name = None
+        self.paused = False        # dashboard pause: the program stays loaded, does not tick
+        self.loaded_program = None # path of the URP the dashboard's ``load`` selected
+        # I/O the RTDE inputs set (RTDEIOInterface), each a list the stream packs in place
+        self._cells = {
+            "actual_digital_output_bits": [0],      # bits 0-7 standard, 8-15 configurable, 16-17 tool
+            "standard_analog_output0": [0.004], "standard_analog_output1": [0.004],  # A or V
+            "analog_io_types": [0],                 # bits 2, 3: analog output 0, 1 is a voltage
+            "target_speed_fraction": [1.0],         # the speed slider
+            "payload": [0.0], "payload_cog": [0.0, 0.0, 0.0], "payload_inertia": [0.0] * 6,
+        }
+        self._q_hist = deque(maxlen=_HISTORY_TICKS + 1)
         self.robot_mode = 7        # RUNNING: powered, brakes released
         self.safety_mode = 1       # NORMAL
         self._protective_t = None
@@ -375,27 +389,41 @@ class URController:
 
     @property
     def runtime_state(self):
-        """2 (PLAYING) while a program runs, else 1 (STOPPED)."""
-        return PLAYING if self.program is not None else STOPPED
+        """2 (PLAYING) while a program runs, 4 (PAUSED) while it is paused, else 1 (STOPPED)."""
+        if self.program is None:
+            return STOPPED
+        return PAUSED if self.paused else PLAYING
 
     @property
     def program_running(self):
-        return self.program is not None
+        """Whether a program runs (loaded and not paused)."""
+        return self.program is not None and not self.paused
 
     @property
     def robot_status_bits(self):
         """Bit 0 power on, bit 1 program running."""
         bits = 1 if self.robot_mode in (4, 5, 7) else 0
-        return bits | (2 if self.program is not None else 0)
+        return bits | (2 if self.program_running else 0)
 
     @property
     def safety_status_bits(self):
-        """Bit 0 normal mode, bit 2 protective stop, bits 6 + 7 (robot) emergency stop."""
+        """Bit 0 normal mode, bit 2 protective stop, bits 6 + 7 (robot) emergency stop, bit 10
+        stopped due to safety (with either stop)."""
         if self.safety_mode == 3:
-            return 1 << 2
+            return (1 << 2) | (1 << 10)
         if self.safety_mode == 7:
-            return (1 << 6) | (1 << 7)
+            return (1 << 6) | (1 << 7) | (1 << 10)
         return 1
+
+    @property
+    def digital_outputs(self):
+        """actual_digital_output_bits: bits 0-7 standard, 8-15 configurable, 16-17 tool."""
+        return self._cells["actual_digital_output_bits"][0]
+
+    @property
+    def speed_slider(self):
+        """The speed slider fraction (target_speed_fraction), 0..1."""
+        return self._cells["target_speed_fraction"][0]
 
     @property
     def teach_mode(self):
@@ -577,12 +605,61 @@ class URController:
         with self._lock:
             self._end_program(reason)
 
+    def load_program_file(self, path):
+        """The dashboard's ``load``: select a program file for ``play``.
+
+        There is no file system here: any path ending in ``.urp`` loads (as an empty program,
+        one that runs until stopped and moves nothing). Returns whether it loaded.
+        """
+        path = str(path).strip()
+        if not path.lower().endswith(".urp"):
+            return False
+        with self._lock:
+            self.loaded_program = path
+            self.event(f"program file {path!r} loaded")
+        return True
+
+    def play(self):
+        """The dashboard's ``play``: resume a paused program, else start the loaded file (it
+        replaces a running control script). Returns False when there is nothing to play or
+        the arm cannot run (not powered with brakes released, or a safety stop)."""
+        with self._lock:
+            if self.robot_mode != 7 or self.safety_mode != 1:
+                return False
+            if self.program is not None and self.paused:
+                self.paused = False
+                self.event(f"program {self.program.name!r} resumed")
+                return True
+            if self.loaded_program is None:
+                return False
+            if self.program is not None and self.program.kind == "urp":
+                return True                      # already playing
+            prog = URPProgram(self.loaded_program)
+            if self.program is not None:
+                self._end_program(f"replaced by {prog.name!r} (dashboard play)")
+            self.program, self.program_name, self.paused = prog, prog.name, False
+            prog.start(self)
+            return True
+
+    def pause(self):
+        """The dashboard's ``pause``: a running program stops ticking (runtime state PAUSED)
+        and the arm stops along its path. Returns False when no program runs."""
+        with self._lock:
+            if self.program is None or self.paused:
+                return False
+            self.paused = True
+            if self.arm.mode not in ("idle", "stopping", "teach"):
+                self.arm.stop(4.0, linear=False)
+            self.event(f"program {self.program.name!r} paused")
+            return True
+
     def _end_program(self, reason, stop_arm=True):
         prog = self.program
         if prog is None:
             return
         prog.stop(self)
         self.program = None
+        self.paused = False
         self._watchdog = None
         if self.arm.mode == "teach":
             self.arm.teach(False)
@@ -605,6 +682,7 @@ class URController:
                 return
             self.program = prog
             self.program_name = prog.name
+            self.paused = False
             prog.start(self)
 
     # -- hooks the control script calls (under the lock, control thread) --------------------------
@@ -616,11 +694,28 @@ class URController:
         else:
             self._watchdog = None
 
+    def joint_history(self, steps):
+        """The actual joints ``steps`` control ticks ago (0 = now; clamped to what is kept)."""
+        h = self._q_hist
+        if not h:
+            return tuple(self.arm.q)
+        k = min(max(int(steps), 0), len(h) - 1)
+        return tuple(h[-1 - k])
+
+    def set_payload(self, mass, cog=None, inertia=None):
+        """set_payload / set_target_payload: reported on RTDE (payload, payload_cog, ...)."""
+        c = self._cells
+        c["payload"][0] = float(mass)
+        if cog is not None:
+            c["payload_cog"][:] = [float(x) for x in cog]
+        if inertia is not None:
+            c["payload_inertia"][:] = [float(x) for x in inertia]
+
     def pose_within_limits(self, pose):
         if not self.config.in_workspace(pose[:3]):
             return False
         try:
-            self.kinematics.inverse(pose, self.arm.q)
+            self.arm.ik(pose)
         except IKError:
             return False
         return True
@@ -677,7 +772,7 @@ class URController:
                                f"{now - self.in_int_t[wd[0]]:.3f} s (minimum {wd[1]:g} Hz): stopping the program")
                     self._end_program("RTDE input watchdog")
                 prog = self.program
-                if prog is not None:
+                if prog is not None and not self.paused:
                     try:
                         if not prog.tick(self):
                             self._end_program("program ended" if prog.kind != "rtde_control" else "stopScript")
@@ -688,6 +783,7 @@ class URController:
                     self.arm.step()
                 except IKError as e:
                     self.protective_stop(f"motion left the reachable workspace: {e}")
+                self._q_hist.append(self.arm.q)   # the arm replaces its q list, never mutates it
             if now < self._stall_until:
                 return ()
             if not self._rtde:
@@ -736,17 +832,16 @@ class URController:
         "actual_current_as_torque": (0.0,) * 6, "actual_TCP_force": (0.0,) * 6,
         "actual_digital_input_bits": (0,), "joint_temperatures": (31.5,) * 6,
         "actual_execution_time": (0.35,), "joint_mode": (253,) * 6,
-        "actual_tool_accelerometer": (0.0, 0.0, 9.81), "target_speed_fraction": (1.0,),
+        "actual_tool_accelerometer": (0.0, 0.0, 9.81),
         "actual_momentum": (0.0,), "actual_main_voltage": (48.0,), "actual_robot_voltage": (48.0,),
         "actual_robot_current": (0.6,), "actual_joint_voltage": (47.5,) * 6,
-        "actual_digital_output_bits": (0,), "elbow_velocity": (0.0, 0.0, 0.0),
-        "analog_io_types": (0,), "standard_analog_input0": (0.0,), "standard_analog_input1": (0.0,),
-        "standard_analog_output0": (0.0,), "standard_analog_output1": (0.0,), "io_current": (0.0,),
+        "elbow_velocity": (0.0, 0.0, 0.0),
+        "standard_analog_input0": (0.0,), "standard_analog_input1": (0.0,), "io_current": (0.0,),
         "tool_mode": (0,), "tool_analog_input_types": (0,), "tool_analog_input0": (0.0,),
         "tool_analog_input1": (0.0,), "tool_output_voltage": (0,), "tool_output_current": (0.0,),
         "tool_temperature": (30.0,), "tcp_force_scalar": (0.0,), "output_bit_registers0_to_31": (0,),
-        "output_bit_registers32_to_63": (0,), "script_control_line": (0,), "payload": (0.0,),
-        "payload_cog": (0.0, 0.0, 0.0), "payload_inertia": (0.0,) * 6, "ft_raw_wrench": (0.0,) * 6,
+        "output_bit_registers32_to_63": (0,), "script_control_line": (0,),
+        "ft_raw_wrench": (0.0,) * 6,
         "joint_position_deviation_ratio": (0.0,), "collision_detection_ratio": (0.0,),
         "time_scale_source": (0,),
     }
@@ -760,6 +855,8 @@ class URController:
                 reg = {("output", "int"): self.out_int, ("output", "double"): self.out_double,
                        ("input", "int"): self.in_int, ("input", "double"): self.in_double}[m.group(1), m.group(2)]
                 specs.append((1, reg, int(m.group(3))))
+            elif n in self._cells:        # changed in place by RTDE inputs and the script
+                specs.append((2, self._cells[n], None))
             elif n in self._CONSTANTS:
                 specs.append((2, self._CONSTANTS[n], None))
             elif n in ("input_bit_registers0_to_31", "input_bit_registers32_to_63"):
@@ -1007,7 +1104,7 @@ class URController:
         # the control client's servo layout: command register, then >= 11 doubles
         servo = (len(names) >= 12 and names[0] in ("input_int_register_0", "input_int_register_24")
                  and all(t == "DOUBLE" for t in recipe.types[1:12]))
-        conn.inputs[rid] = (recipe, tuple(writes), servo)
+        conn.inputs[rid] = (recipe, tuple(writes), servo, _io_writes(recipe))
         conn.send(rtde.frame(rtde.CONTROL_PACKAGE_SETUP_INPUTS, bytes([rid]) + ",".join(recipe.types).encode()))
 
     def _rtde_input(self, conn, payload):
@@ -1015,12 +1112,25 @@ class URController:
             raise rtde.ProtocolError("empty data package")
         entry = conn.inputs.get(payload[0])
         if entry is None:
-            self.event(f"rtde connection {conn.id}: data for unknown input recipe {payload[0]} ignored")
+            self._warn_once(conn, ("recipe", payload[0]),
+                            f"rtde connection {conn.id}: data for unknown input recipe {payload[0]} ignored")
             return
-        recipe, writes, servo = entry
-        vals = recipe.unpack(payload[1:])
+        recipe, writes, servo, io = entry
+        body = payload[1:]
+        if len(body) != recipe.struct.size:
+            if len(body) < recipe.struct.size:
+                self._warn_once(conn, ("short", recipe.id),
+                                f"rtde connection {conn.id}: input recipe {recipe.id} needs "
+                                f"{recipe.struct.size} bytes, got {len(body)}: ignored")
+                return
+            self._warn_once(conn, ("long", recipe.id),
+                            f"rtde connection {conn.id}: input recipe {recipe.id} got {len(body)} bytes for "
+                            f"{recipe.struct.size}: the rest ignored (as ur_rtde's extra values)")
+        vals = recipe.unpack(body)
         now = time.monotonic()
         with self._lock:
+            if io:
+                self._apply_io(io, vals)
             ii, iit, dd = self.in_int, self.in_int_t, self.in_double
             for kind, idx, pos in writes:
                 if kind == 0:
@@ -1032,6 +1142,58 @@ class URController:
                     self.in_bits[idx] = vals[pos]
             if servo and (vals[0] == 24 or vals[0] == 11):
                 self._record.append((now, conn.id, vals[0], vals[1:12]))
+
+    def _warn_once(self, conn, key, text):
+        if key not in conn.warned:
+            conn.warned.add(key)
+            self.event(text)
+
+    def _apply_io(self, io, vals):
+        """Standard / configurable / tool digital outputs, analog outputs and the speed slider
+        from one input package (masks select what changes; under the lock)."""
+        c = self._cells
+        for what, a, b, extra in io:
+            if what == "digital":
+                shift, width = extra
+                m = vals[a] & ((1 << width) - 1)
+                if m:
+                    bits = c["actual_digital_output_bits"]
+                    bits[0] = (bits[0] & ~(m << shift)) | ((vals[b] & m) << shift)
+            elif what == "slider":
+                f = vals[b]
+                if vals[a] == 1 and math.isfinite(f):
+                    f = min(max(f, 0.0), 1.0)
+                    c["target_speed_fraction"][0] = f
+                    self.arm.time_scale = f
+            else:                                  # analog: a = mask, b = type, extra = values
+                m, kinds = vals[a], vals[b]
+                for k in (0, 1):
+                    if not (m >> k) & 1 or not math.isfinite(vals[extra[k]]):
+                        continue
+                    ratio = min(max(vals[extra[k]], 0.0), 1.0)
+                    voltage = (kinds >> k) & 1
+                    types = c["analog_io_types"]
+                    types[0] = (types[0] & ~(4 << k)) | ((4 << k) if voltage else 0)
+                    # 0-10 V, or 4-20 mA reported in A
+                    c[f"standard_analog_output{k}"][0] = 10.0 * ratio if voltage else 0.004 + 0.016 * ratio
+
+
+def _io_writes(recipe):
+    """What an input recipe sets besides registers: ``(kind, index, index, extra)`` into the
+    unpacked values, for :meth:`URController._apply_io` (empty for the control client's)."""
+    at = {n: pos for n, pos, _cnt in recipe.fields}
+    io = []
+    for prefix, shift, width in (("standard", 0, 8), ("configurable", 8, 8), ("tool", 16, 2)):
+        mask, value = f"{prefix}_digital_output_mask", f"{prefix}_digital_output"
+        if mask in at and value in at:
+            io.append(("digital", at[mask], at[value], (shift, width)))
+    if "speed_slider_mask" in at and "speed_slider_fraction" in at:
+        io.append(("slider", at["speed_slider_mask"], at["speed_slider_fraction"], None))
+    names = ("standard_analog_output_mask", "standard_analog_output_type",
+             "standard_analog_output_0", "standard_analog_output_1")
+    if all(n in at for n in names):
+        io.append(("analog", at[names[0]], at[names[1]], (at[names[2]], at[names[3]])))
+    return tuple(io)
 
 
 # ========================================================================== the test handle
@@ -1249,6 +1411,12 @@ class URSimulator:
     robot_mode = property(lambda self: self._call("robot_mode"))
     program_running = property(lambda self: self._call("program_running"))
     teach_mode = property(lambda self: self._call("teach_mode"))
+    paused = property(lambda self: self._call("paused"), doc="Whether the dashboard paused the program.")
+    loaded_program = property(lambda self: self._call("loaded_program"),
+                              doc="The program file the dashboard loaded (a path), or None.")
+    digital_outputs = property(lambda self: self._call("digital_outputs"),
+                               doc="actual_digital_output_bits (standard 0-7, configurable 8-15, tool 16-17).")
+    speed_slider = property(lambda self: self._call("speed_slider"), doc="The speed slider fraction.")
 
     def actual_pose(self):
         """The actual TCP pose (x, y, z, rx, ry, rz)."""
