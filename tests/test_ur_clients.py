@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -437,6 +438,30 @@ def test_unmodelled_commands_answer_cleanly(sim, rx, ctrl):
     notes = [t for t in sim.event_texts() if "not simulated" in t]
     assert sum("command 69 " in t for t in notes) == 1, notes       # reported once, not per tick
     assert np.allclose(ctrl.getInverseKinematics(rx.getActualTCPPose()), rx.getActualQ(), atol=1e-9)
+
+
+def test_custom_scripts_run_their_straight_line_statements(sim, rx, ctrl):
+    q0 = rx.getActualQ()
+    q1 = [q0[0] + 0.1] + list(q0[1:])
+    # sendCustomScriptFunction waits for the function to write "done" into the handshake
+    # register, then uploads the control script again
+    assert ctrl.sendCustomScriptFunction("to_q1", f"textmsg(\"moving\")\nmovej({q1}, a=2.0, v=1.0)\n"
+                                                  "set_standard_digital_out(5, True)")
+    assert np.allclose(rx.getActualQ(), q1, atol=1e-9)
+    assert wait_until(lambda: rx.getDigitalOutState(5)) and ctrl.isProgramRunning()
+    # a secondary program runs beside the primary one
+    assert ctrl.sendCustomScript("sec clear_it():\n  set_standard_digital_out(5, False)\n"
+                                 "  write_output_integer_register(0, 2)\nend\n")
+    assert wait_until(lambda: not rx.getDigitalOutState(5))
+    # a bare statement on the script port is a program too (it replaces the running one)
+    with socket.create_connection((HOST, 30003), timeout=2.0) as s:
+        s.sendall(b"set_standard_digital_out(6, True)\n")
+    assert wait_until(lambda: rx.getDigitalOutState(6))
+    assert wait_until(lambda: not ctrl.isProgramRunning())
+    assert ctrl.reuploadScript() and wait_until(ctrl.isProgramRunning, 5.0)
+    assert ctrl.sendCustomScriptFunction("tidy", "set_standard_digital_out(6, False)")
+    assert rx.getActualDigitalOutputBits() == 0
+    assert ctrl.moveJ(q0, 1.0, 2.0)
 
 
 def test_trigger_protective_stop_and_unlock(sim, rx, ctrl):

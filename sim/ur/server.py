@@ -247,6 +247,7 @@ class URController:
             "payload": [0.0], "payload_cog": [0.0, 0.0, 0.0], "payload_inertia": [0.0] * 6,
         }
         self._q_hist = deque(maxlen=_HISTORY_TICKS + 1)
+        self.reported = set()      # keys of "not simulated" notes already in the events
         self.robot_mode = 7        # RUNNING: powered, brakes released
         self.safety_mode = 1       # NORMAL
         self._protective_t = None
@@ -674,6 +675,15 @@ class URController:
             except ScriptError as e:
                 self.event(f"program not started: {e}")
                 return
+            if getattr(prog, "secondary", False):
+                # a secondary program runs beside the primary one (no motion): at once
+                prog.start(self)
+                try:
+                    prog.tick(self)
+                except ScriptError as e:
+                    self.event(f"runtime error: {e}")
+                self.event(f"secondary program {prog.name!r} done")
+                return
             if self.program is not None:
                 self._end_program(f"replaced by a new program ({prog.name!r})")
             if self.robot_mode != 7 or self.safety_mode != 1:
@@ -693,6 +703,13 @@ class URController:
             self.event(f"rtde_set_watchdog(input_int_register_{register}, {min_frequency:g} Hz, stop)")
         else:
             self._watchdog = None
+
+    def set_digital_out(self, bit, value):
+        """A program's set_standard/configurable/tool_digital_out (bit 0-7, 8-15, 16-17)."""
+        if not 0 <= bit < 18:
+            raise ScriptError(f"digital output {bit} does not exist")
+        cell = self._cells["actual_digital_output_bits"]
+        cell[0] = (cell[0] | (1 << bit)) if value else (cell[0] & ~(1 << bit))
 
     def joint_history(self, steps):
         """The actual joints ``steps`` control ticks ago (0 = now; clamped to what is kept)."""
@@ -1009,9 +1026,18 @@ class URController:
 
     # -- script interface ---------------------------------------------------------------------------
     _PROGRAM_END = re.compile(rb"^end[ \t]*\r?$", re.M)
+    # first statement (after blank and comment lines) is not a def / sec
+    _BARE = re.compile(rb"\A(?:[ \t]*(?:#[^\n]*)?\r?\n)*[ \t]*(?!def\s|sec\s|#)[^\s]")
 
     def _script_data(self, conn, data):
         conn.inbuf += data
+        if self._BARE.match(conn.inbuf) and b"\n" in conn.inbuf:
+            # statements without def / sec: a controller runs what arrived as a program
+            end = conn.inbuf.rfind(b"\n") + 1
+            text = bytes(conn.inbuf[:end]).decode("utf-8", "replace")
+            del conn.inbuf[:end]
+            self._load_program(text)
+            return
         while True:
             m = self._PROGRAM_END.search(conn.inbuf)
             if m is None:
