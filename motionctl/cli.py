@@ -131,6 +131,9 @@ def cmd_simulate(args) -> int:
     if args.verbose:
         print(traj.report)
     options = parse_options(args.option)
+    if "clock" in options:
+        raise MotionError("--option clock: simulate always runs on a virtual clock (play --robot mock "
+                          "runs the mock in real time)")
     options.setdefault("pose", [float(v) for v in traj.start_pose()])
     clock = VirtualClock()
     loop = None

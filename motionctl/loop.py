@@ -28,11 +28,16 @@ import numpy as np
 
 from . import so3
 from .clock import RealClock
-from .errors import RotationError, SafetyError
+from .errors import MotionError, RotationError, SafetyError
 from .log import RunLog, TimingStats, TrackingStats
 from .safety import LimitViolation, SafetyMonitor, check_start_pose, non_finite, pose_distance
 
-__all__ = ["ControlLoop", "RunResult"]
+__all__ = ["ControlLoop", "RunResult", "MAX_SLOTS"]
+
+#: Most cycles one run may take: the log is preallocated for every one (144 bytes each, so
+#: about 1.4 GB), about 5.5 h at 500 Hz. A longer trajectory (tiny limits, a huge rate) is
+#: refused before anything is allocated or sent.
+MAX_SLOTS = 10_000_000
 
 
 @dataclass
@@ -165,12 +170,20 @@ class ControlLoop:
         self.config = trajectory.robot
         self.limits = getattr(trajectory, "limits", None) or self.config.limits
         self.rate_hz = float(getattr(robot, "rate_hz", None) or self.config.rate_hz)
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
+            raise ValueError(f"control rate must be a finite number > 0 Hz, got {self.rate_hz!r}")
         self.period = 1.0 / self.rate_hz
         self.duration = float(trajectory.duration)
         if not (math.isfinite(self.duration) and self.duration >= 0.0):
             raise ValueError(f"trajectory duration must be a finite number >= 0, got {self.duration!r}")
+        slots = self.duration / self.period
+        if not slots < MAX_SLOTS:
+            raise MotionError(
+                f"the trajectory lasts {self.duration:.6g} s: {slots:.3g} cycles at {self.rate_hz:g} Hz, "
+                f"more than one run can take ({MAX_SLOTS:.3g} cycles, {MAX_SLOTS / self.rate_hz / 3600:.3g} h "
+                "at this rate): raise the program's limits or split it into shorter programs")
         # slots 0..N: the last samples t = duration exactly (the end pose, at rest)
-        self.n_slots = int(math.ceil(self.duration / self.period - 1e-9)) + 1
+        self.n_slots = int(math.ceil(slots - 1e-9)) + 1
         self._following = following
         self.following = self._auto_following() if following == "auto" else following
         self.margin = float(margin)
@@ -178,6 +191,9 @@ class ControlLoop:
         self.settle_tolerance = tuple(float(x) for x in settle_tolerance)
         if settle:
             timeout = max(0.5, 10.0 * self._servo_lag()) if settle_timeout is None else float(settle_timeout)
+            if not (0.0 <= timeout / self.period < MAX_SLOTS):
+                raise ValueError(f"settle_timeout must be a number of seconds >= 0 and below "
+                                 f"{MAX_SLOTS / self.rate_hz:.3g} s, got {settle_timeout!r}")
             self.settle_slots = int(math.ceil(timeout / self.period))
         else:
             self.settle_slots = 0
@@ -402,11 +418,20 @@ class ControlLoop:
 
     def _finish(self, status, error):
         """Stop the arm, then trim, summarize and save the log (every exit path)."""
-        stop_error = None
-        try:
-            self.robot.stop()
-        except Exception as e:   # a dead link cannot be stopped; the run's own error matters more
-            stop_error = e
+        stop_error = interrupt = None
+        for _ in range(2):
+            try:
+                self.robot.stop()
+            except KeyboardInterrupt as e:   # Ctrl-C again while stopping: stop anyway, once more
+                interrupt = e
+                continue
+            except Exception as e:   # a dead link cannot be stopped; the run's own error matters more
+                stop_error = e
+            break
+        else:                        # interrupted twice: the stop did not complete
+            stop_error = interrupt
+        if interrupt is not None and error is None:
+            status, error = "interrupted", interrupt
         log = self.log
         log.n = self._sent
         log.meta.update(status=status, error="" if error is None else f"{type(error).__name__}: {error}",
@@ -421,6 +446,8 @@ class ControlLoop:
             self.result = RunResult(status=status, error=error, log=log, timing=log.timing(),
                                     tracking=log.tracking(), wall_time=self._wall,
                                     duration=self.duration, virtual=bool(self.clock.virtual))
+        if error is interrupt is not None:
+            raise interrupt
         if stop_error is not None and error is None:
             raise stop_error
 

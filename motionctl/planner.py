@@ -43,6 +43,7 @@ from .config import Limits, RobotConfig
 from .errors import PlanningError
 from .program import Program, load_program
 from .report import PreflightReport
+from .safety import WORKSPACE_TOL
 from .spline import FrameQuality, FrameSpline
 from .timing import LimitCheck, LimitPeak, check_limits, scale_factor, spacing, violation_message
 
@@ -239,7 +240,8 @@ def plan(program: Program, *, fit_limits: bool = False, insert: bool = True) -> 
     R = np.array(program.rotations)
     n = len(P)
 
-    inside = np.all(P >= robot.workspace_min, axis=1) & np.all(P <= robot.workspace_max, axis=1)
+    lo, hi = robot.workspace_min - WORKSPACE_TOL, robot.workspace_max + WORKSPACE_TOL   # rounding
+    inside = np.all(P >= lo, axis=1) & np.all(P <= hi, axis=1)
     for i in np.nonzero(~inside)[0]:
         raise PlanningError(
                 f"{name}: waypoints[{i}] position {np.round(P[i], 6).tolist()} m is outside "
@@ -294,7 +296,7 @@ def plan(program: Program, *, fit_limits: bool = False, insert: bool = True) -> 
     # preflight: workspace along the path, and quality, on the final time axis
     ts = spline.dense_times(SAMPLES_PER_SPAN)
     Ps, Bs = spline.pseudo(ts)
-    out = np.nonzero(~(np.all(Ps >= robot.workspace_min, axis=1) & np.all(Ps <= robot.workspace_max, axis=1)))[0]
+    out = np.nonzero(~(np.all(Ps >= lo, axis=1) & np.all(Ps <= hi, axis=1)))[0]
     if len(out):
         i = out[0]
         raise PlanningError(

@@ -15,8 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import so3
+from .errors import MotionError
 
-__all__ = ["PreflightReport", "write_samples", "plot"]
+__all__ = ["PreflightReport", "write_samples", "plot", "MAX_SAMPLES"]
+
+#: Most samples :func:`sampled` (``plan --out``) writes: 10 million CSV rows are about 0.7 GB.
+MAX_SAMPLES = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,10 @@ def sampled(trajectory, rate_hz=None):
     Default rate: the robot's.
     """
     rate = trajectory.robot.rate_hz if rate_hz is None else float(rate_hz)
+    if not trajectory.duration * rate < MAX_SAMPLES:
+        raise MotionError(f"the trajectory lasts {trajectory.duration:.6g} s: {trajectory.duration * rate:.3g} "
+                          f"samples at {rate:g} Hz, more than --out writes ({MAX_SAMPLES:.3g}); raise the "
+                          "program's limits or split it into shorter programs")
     n = int(math.floor(trajectory.duration * rate + 1e-9)) + 1
     t = np.arange(n) / rate
     if t[-1] < trajectory.duration:

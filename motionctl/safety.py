@@ -24,7 +24,12 @@ import math
 from .errors import SafetyError
 from .so3 import quat_angle, quat_of_rotvec
 
-__all__ = ["LimitViolation", "SafetyMonitor", "non_finite", "pose_distance", "check_start_pose"]
+__all__ = ["LimitViolation", "SafetyMonitor", "non_finite", "pose_distance", "check_start_pose",
+           "WORKSPACE_TOL"]
+
+#: Slack of the workspace box, m: a key pose taught exactly on the boundary is evaluated by the
+#: spline (or converted from mm) a few ulps outside it; that is rounding, not a violation.
+WORKSPACE_TOL = 1e-9
 
 
 class LimitViolation(SafetyError):
@@ -127,8 +132,8 @@ class SafetyMonitor:
 
     def __init__(self, config, limits, period, margin=1.1, following=None, stage="safety"):
         self.stage = stage
-        self.xmin, self.ymin, self.zmin = (float(v) for v in config.workspace_min)
-        self.xmax, self.ymax, self.zmax = (float(v) for v in config.workspace_max)
+        self.xmin, self.ymin, self.zmin = (float(v) - WORKSPACE_TOL for v in config.workspace_min)
+        self.xmax, self.ymax, self.zmax = (float(v) + WORKSPACE_TOL for v in config.workspace_max)
         step = float(config.max_step)
         step_angle = float(config.max_step_angle)
         if limits is not None and limits.max_speed:

@@ -225,3 +225,395 @@ def test_rotvec_stays_continuous_over_several_turns_and_through_the_identity():
     assert np.allclose(so3.continuous_rotvec([0, 0, math.pi], [0, 0, -3.1]), [0, 0, -math.pi])
     assert np.allclose(so3.continuous_rotvec([0, 0, 0], [0, 0, 0]), [0, 0, 0])
     assert np.allclose(so3.continuous_rotvec([0.1, 0, 0], [-2 * math.pi, 0, 0]), [0.1 - 2 * math.pi, 0, 0])
+
+
+# ---------------------------------------------------------------------------- program files
+from pathlib import Path  # noqa: E402
+
+from motionctl.cli import main, parse_options  # noqa: E402
+from motionctl.clock import RealClock, VirtualClock  # noqa: E402
+from motionctl.config import configs_dir, load_robot  # noqa: E402
+from motionctl.drivers.mock import MockRobot  # noqa: E402
+from motionctl.errors import MotionError, PlanningError, ProgramError, RobotError  # noqa: E402
+from motionctl.log import RunLog  # noqa: E402
+from motionctl.loop import MAX_SLOTS, ControlLoop  # noqa: E402
+from motionctl.planner import plan, plan_file  # noqa: E402
+from motionctl.program import Program, load_program  # noqa: E402
+from motionctl.safety import LimitViolation  # noqa: E402
+
+PROGRAMS = configs_dir() / "programs"
+HEADER = 'robot = "ur5e"\nunits = { length = "m", angle = "rad" }\n'
+DOWN = (0.0, math.pi, 0.0)
+A = (0.4, -0.2, 0.3) + DOWN
+B = (0.4, 0.2, 0.3) + DOWN
+
+
+def _wps(poses, times=None, key="pose"):
+    out = []
+    for i, p in enumerate(poses):
+        out.append(f"[[waypoints]]\n{key} = [" + ", ".join(repr(float(v)) if not isinstance(v, int) else str(v)
+                                                          for v in p) + "]\n")
+        if times is not None:
+            out.append(f"time = {float(times[i])!r}\n")
+    return "".join(out)
+
+
+def _file(tmp_path, text, name="p.toml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def _one_error(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("motionctl: error: "), err
+    return err[0]
+
+
+def _simulate(traj, clock=None, **loop_options):
+    clock = clock or VirtualClock()
+    robot_options = loop_options.pop("robot_options", {})
+    with MockRobot(traj.robot, clock=clock, pose=[float(v) for v in traj.start_pose()], **robot_options) as r:
+        loop = ControlLoop(traj, r, clock, **loop_options)
+        try:
+            loop.run()
+        finally:
+            loop.robot_record = (r.commands, r.stop_calls)
+    return loop
+
+
+def test_exactly_two_waypoints_written_as_integers(tmp_path):
+    f = _file(tmp_path, HEADER + "[[waypoints]]\npose = [0, 0, 0, 0, 3, 0]\ntime = 0\n"
+              "[[waypoints]]\npose = [0, 0, 1, 0, 3, 0]\ntime = 5\n")
+    prog = load_program(f)
+    assert prog.positions.dtype == float and np.array_equal(prog.times, [0.0, 5.0])
+    traj = plan(prog)
+    assert traj.duration == 5.0 and len(traj.key_times) == 2
+    p, R = traj.sample(5.0)
+    assert np.allclose(p, [0, 0, 1], atol=1e-12)
+    assert so3.angle_between(R, so3.rotvec_to_matrix([0, 3, 0])) < 1e-12
+
+
+def test_ten_thousand_waypoints_load_and_plan(tmp_path):
+    n = 10_000
+    s = np.linspace(0.0, 1.0, n)
+    P = np.column_stack([0.4 + 0.1 * np.cos(6 * np.pi * s), 0.1 * np.sin(6 * np.pi * s), 0.3 + 0.05 * s,
+                         np.zeros(n), np.full(n, math.pi), 0.2 * s])
+    f = _file(tmp_path, HEADER + "".join(f"[[waypoints]]\npose = [{', '.join(map(repr, p.tolist()))}]\n"
+                                         for p in P))
+    traj = plan_file(f)
+    assert len(traj.key_times) == n and traj.report.inserted == 0
+    for i in (0, 1, 4999, n - 1):
+        p, R = traj.sample(traj.key_times[i])
+        assert np.abs(p - P[i, :3]).max() < 1e-9
+        assert so3.angle_between(R, so3.rotvec_to_matrix(P[i, 3:])) < 1e-9
+    assert traj.report.limits.binding.ratio == pytest.approx(1.0, rel=1e-4)
+
+
+def test_extremely_close_waypoints(tmp_path):
+    # 1e-12 m apart: the same pose, named
+    f = _file(tmp_path, HEADER + _wps([A, (A[0] + 1e-12,) + A[1:], B]))
+    with pytest.raises(PlanningError, match=r"waypoints\[0\] and waypoints\[1\] are the same pose"):
+        plan_file(f)
+    f = _file(tmp_path, HEADER + _wps([A, (A[0] + 1e-12,) + A[1:]]))
+    with pytest.raises(PlanningError, match="zero-length motion"):
+        plan_file(f)
+    # a near-duplicate before a long move: the clamped quintic cannot turn that corner in
+    # time, and the planner says where the path overshoots; a cubic plans it
+    f = _file(tmp_path, HEADER + _wps([A, (A[0], A[1] + 1e-5) + A[2:], B]))
+    with pytest.raises(PlanningError, match="leaves ur5e's workspace box .*overshoots"):
+        plan_file(f)
+    traj = plan(load_program(f).replace(degree=3))
+    assert traj.report.overshoot < 1e-9
+
+
+def test_program_shorter_than_one_period_on_both_clocks():
+    traj = plan(Program.from_poses("ur5e", [A, (A[0] + 1e-6,) + A[1:]]))
+    assert 0 < traj.duration < 0.002                         # one UR period
+    for clock in (VirtualClock(), RealClock()):
+        loop = _simulate(traj, clock)
+        res = loop.result
+        assert res.status == "completed" and res.log.meta["settled"] is True
+        assert loop.n_slots == 2 and list(res.log.t[:2]) == [0.0, traj.duration]
+        cmds, stops = loop.robot_record
+        assert np.allclose(cmds[1, :3], traj.end_pose()[:3], atol=1e-15) and stops == 1
+
+
+def test_huge_coordinates_are_outside_the_workspace(tmp_path):
+    for big in (1e20, 1e300):
+        f = _file(tmp_path, HEADER + _wps([A, (big, 0.0, 0.0) + DOWN]))
+        with pytest.raises(PlanningError, match=r"waypoints\[1\] position .* is outside ur5e's workspace"):
+            plan_file(f)
+
+
+def test_half_turn_between_neighbours(tmp_path):
+    # identity -> half turn about x: inserted geodesic key poses, the angle grows monotonically
+    f = _file(tmp_path, HEADER + _wps([(0.4, 0, 0.3, 0, 0, 0), (0.4, 0, 0.3, math.pi, 0, 0)]))
+    traj = plan_file(f)
+    assert traj.report.inserted > 0
+    t = np.linspace(0.0, traj.duration, 801)
+    _, R = traj.sample_many(t)
+    ang = so3.rotation_angle(R)
+    assert abs(ang[-1] - math.pi) < 1e-9 and np.all(np.diff(ang) >= -1e-9)
+    axis = so3.matrix_to_rotvec(R[len(t) // 2])
+    assert abs(abs(axis[0]) - np.linalg.norm(axis)) < 1e-9   # about x all the way
+    # +pi and -pi about x are one rotation: no motion
+    f = _file(tmp_path, HEADER + _wps([(0.4, 0, 0.3, math.pi, 0, 0), (0.4, 0, 0.3, -math.pi, 0, 0)]))
+    with pytest.raises(PlanningError, match="zero-length motion"):
+        plan_file(f)
+    # q and -q (w, x, y, z) between two real turns
+    text = HEADER + "".join(f"[[waypoints]]\nposition = [0.4, 0.0, 0.3]\nquaternion = {q}\n"
+                            for q in ([1, 0, 0, 0], [0, 0, 0, 1], [-1, 0, 0, 0]))
+    traj = plan_file(_file(tmp_path, text))
+    _, R = traj.sample_many(np.linspace(0, traj.duration, 401))
+    assert so3.rotation_angle(R).max() == pytest.approx(math.pi, abs=1e-6)
+    assert so3.rotation_angle(R[-1]) < 1e-9
+
+
+def test_user_times_with_tiny_gaps(tmp_path):
+    mid = (0.4, 0.0, 0.3) + DOWN
+    text = HEADER + _wps([A, mid, (0.4, 1e-9, 0.3) + DOWN, B], times=[0.0, 5.0, 5.0 + 1e-12, 10.0])
+    f = _file(tmp_path, text)
+    with pytest.raises(PlanningError, match=r"exceed the limits:\n  speed .* \(at waypoints\[1\]\) exceeds max_speed"):
+        plan_file(f)
+    with pytest.raises(PlanningError):                      # stretched, it overshoots: refused
+        plan_file(f, fit_limits=True)
+    # times a millisecond apart but poses too: fine
+    text = HEADER + _wps([A, mid, (0.4, 1e-6, 0.3) + DOWN, B], times=[0.0, 5.0, 5.001, 10.0])
+    assert plan_file(_file(tmp_path, text)).duration == 10.0
+
+
+def test_approximate_mode_edge_cases(tmp_path):
+    approx = 'mode = "approximate"\nposition_tol = {}\nangle_tol = {}\n'
+    same = [(0.4, 0.0, 0.3) + DOWN] * 10
+    for times in (None, list(range(10))):
+        f = _file(tmp_path, HEADER + approx.format(0.001, 0.01) + _wps(same, times))
+        with pytest.raises(PlanningError, match="zero-length motion: all 10 waypoints are the same pose"):
+            plan_file(f)
+    rng = np.random.default_rng(0)
+    s = np.linspace(0, 1, 50)
+    demo = np.column_stack([0.4 + 0.1 * s, 0.1 * s, np.full(50, 0.3), np.zeros(50), np.full(50, math.pi),
+                            np.zeros(50)])
+    demo[:, :3] += rng.normal(scale=2e-4, size=(50, 3))
+    for pt, at, entry in ((0, 0.01, "position_tol"), (0.001, -0.01, "angle_tol"), (0.001, 0.0, "angle_tol")):
+        f = _file(tmp_path, HEADER + approx.format(pt, at) + _wps(demo, s * 2))
+        with pytest.raises(ProgramError, match=f"{entry}: must be > 0"):
+            load_program(f)
+    f = _file(tmp_path, HEADER + approx.format(1e-12, 1e-12) + _wps(demo, s * 2))
+    with pytest.raises(PlanningError, match="below the demonstration's noise: loosen them"):
+        plan_file(f)
+    traj = plan_file(_file(tmp_path, HEADER + approx.format(1e6, 1e6) + _wps(demo, s * 2)))
+    assert traj.spline.n_control == 6                       # the fewest control points there are
+    f = _file(tmp_path, HEADER + approx.format(0.001, 0.01) + _wps(demo[:6]))
+    with pytest.raises(ProgramError, match="needs at least 7 waypoints for degree 5, got 6"):
+        load_program(f)
+
+
+def test_workspace_boundary_touched_exactly(tmp_path):
+    # a key pose on the box (and a straight line along its face) is inside: the spline's
+    # rounding of 1e-16 outside it is no violation, for the planner or for the loop
+    for poses in ([(-0.85, -0.85, -0.1) + DOWN, (0.85, 0.85, 1.0) + DOWN],
+                  [(0.85, -0.5, 0.3) + DOWN, (0.85, 0.0, 0.3) + DOWN, (0.85, 0.5, 0.3) + DOWN]):
+        traj = plan_file(_file(tmp_path, HEADER + _wps(poses)))
+        loop = _simulate(traj)
+        assert loop.result.status == "completed"
+        assert np.allclose(loop.robot_record[0][-1, :3], poses[-1][:3], atol=1e-12)
+    f = _file(tmp_path, HEADER + _wps([(0.85 + 1e-6, -0.5, 0.3) + DOWN, B]))
+    with pytest.raises(PlanningError, match=r"waypoints\[0\] position .* is outside"):
+        plan_file(f)
+
+
+def test_robot_given_as_a_relative_path(tmp_path, monkeypatch, capsys):
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "progs").mkdir()
+    (tmp_path / "robots" / "arm.toml").write_text((configs_dir() / "robots" / "ur5e.toml").read_text()
+                                                  .replace('name = "ur5e"', 'name = "my arm"'))
+    f = _file(tmp_path / "progs", 'robot = "../robots/arm.toml"\nunits = { length = "m", angle = "rad" }\n'
+              + _wps([A, B]))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)                             # relative to the file, not the cwd
+    assert main(["-q", "simulate", str(f)]) == 0
+    assert plan_file(f).robot.name == "my arm"
+    copy = load_program(f).save(elsewhere / "copy.toml")     # saved elsewhere: still found
+    assert plan_file(copy).robot.name == "my arm"
+    f = _file(tmp_path / "progs", 'robot = "../robots/nope.toml"\nunits = { length = "m", angle = "rad" }\n'
+              + _wps([A, B]), "bad.toml")
+    assert main(["plan", str(f)]) == 1
+    line = _one_error(capsys)
+    assert "bad.toml: robot" in line and "nope.toml: no such robot config file" in line
+
+
+def test_mycobot_program_in_mm_and_degrees_at_plus_minus_180(tmp_path, capsys):
+    from sim.mycobot import MyCobotDevice
+
+    text = ('robot = "mycobot280"\nunits = { length = "mm", angle = "deg" }\ndegree = 3\n'
+            + _wps([(150, -10, 150, 180, 0, 0), (150, 0, 150, -180, 0, 0), (150, 10, 150, 180.0, 0, 0),
+                    (150, 20, 150, -180, 0, 0)]))
+    f = _file(tmp_path, text)
+    prog = load_program(f)
+    assert np.allclose(prog.rotations, prog.rotations[0], atol=1e-12)   # one rotation, spelt twice
+    traj = plan(prog)
+    assert traj.report.inserted == 0
+    log = tmp_path / "mc.npz"
+    with MyCobotDevice(coords=(150.0, -10.0, 150.0, 180.0, 0.0, 0.0)) as dev:
+        assert main(["-q", "play", str(f), "--robot", "mycobot", "--port", dev.path, "--log", str(log)]) == 0
+        got = np.array(dev.poses(), dtype=float)
+    run = RunLog.load(log)
+    assert run.meta["status"] == "completed"
+    cmd = run.arrays()["cmd"]
+    assert np.abs(np.diff(cmd[:, 3:], axis=0)).max() < 1e-9          # no flip between +-pi
+    assert len({int(v) for v in got[:, 3]}) == 1 and abs(got[0, 3]) == 18000
+
+
+# ---------------------------------------------------------------------------- limits / rates
+def test_tiny_limits_plan_but_cannot_run(tmp_path, capsys):
+    lim = "[limits]\n" + "".join(f"{k} = 1e-6\n" for k in ("max_speed", "max_acceleration", "max_angular_speed",
+                                                            "max_angular_acceleration"))
+    f = _file(tmp_path, HEADER + lim + _wps([A, B]))
+    traj = plan_file(f)
+    assert traj.report.limits.binding.name == "max_speed" and traj.duration > 4e5
+    with pytest.raises(MotionError, match="more than one run can take"):
+        ControlLoop(traj, MockRobot(traj.robot, clock=VirtualClock()), VirtualClock())
+    log, out = tmp_path / "run.npz", tmp_path / "plan.csv"
+    assert main(["simulate", str(f), "--log", str(log)]) == 1       # once a MemoryError traceback
+    assert "more than one run can take" in _one_error(capsys) and not log.exists()
+    assert main(["-q", "plan", str(f), "--out", str(out)]) == 1
+    assert "more than --out writes" in _one_error(capsys) and not out.exists()
+    assert MAX_SLOTS * traj.robot.period > 3600.0                   # an hour still runs
+
+
+def test_huge_limits_leave_the_robot_limits_binding(tmp_path):
+    lim = "[limits]\n" + "".join(f"{k} = 1e6\n" for k in ("max_speed", "max_acceleration", "max_angular_speed",
+                                                           "max_angular_acceleration"))
+    huge = plan_file(_file(tmp_path, HEADER + lim + _wps([A, B])))
+    plain = plan_file(_file(tmp_path, HEADER + _wps([A, B]), "plain.toml"))
+    assert huge.duration == pytest.approx(plain.duration, rel=1e-12)
+    assert huge.limits.max_speed == load_robot("ur5e").limits.max_speed
+
+
+# ------------------------------------------------------------------------------------- loop
+@pytest.fixture(scope="module")
+def line():
+    return plan(Program.from_poses("ur5e", [A, B]))
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 240, 480, 481, 482, 600])
+def test_ctrl_c_at_any_cycle_stops_and_logs(n, tmp_path, capsys):
+    f = _file(tmp_path, HEADER + _wps([A, B]))
+    log = tmp_path / "run.npz"
+    assert main(["simulate", str(f), "--log", str(log), "--option", f"fault=interrupt@{n}"]) == 130
+    assert "interrupted (arm stopped)" in capsys.readouterr().err
+    run = RunLog.load(log)
+    assert run.meta["status"] == "interrupted" and run.n == n and "KeyboardInterrupt" in run.meta["error"]
+
+
+def test_ctrl_c_while_stopping_still_stops_and_logs(line, tmp_path):
+    class Impatient(MockRobot):
+        """A second Ctrl-C lands in the stop at the end of a completed run."""
+        hits = 0
+
+        def stop(self):
+            if not Impatient.hits:
+                Impatient.hits += 1
+                self.stop_calls += 1
+                raise KeyboardInterrupt
+            super().stop()
+
+    clock = VirtualClock()
+    log = tmp_path / "run.npz"
+    with Impatient(line.robot, clock=clock, pose=[float(v) for v in line.start_pose()]) as r:
+        loop = ControlLoop(line, r, clock, log_path=log)
+        with pytest.raises(KeyboardInterrupt):
+            loop.run()
+        assert r.stop_calls >= 2 and r.at_rest                 # stopped after all
+    assert loop.result.status == "interrupted" and RunLog.load(log).meta["status"] == "interrupted"
+
+
+def test_frozen_arm_in_the_settle_phase_is_reported(line):
+    loop = _simulate(line, robot_options={"fault": f"freeze@{int(round(line.duration * 500)) - 5}"})
+    res = loop.result
+    assert res.status == "completed" and res.log.meta["settled"] is False
+    assert res.log.meta["settle_distance"] > 0.0005 and "end pose NOT reached" in str(res)
+    assert res.cycles == loop.n_slots + loop.settle_slots      # held for the whole timeout
+    with pytest.raises(LimitViolation, match="following error translation"):
+        _simulate(line, robot_options={"fault": "freeze@0"})       # frozen from the start
+
+
+def test_max_late(line):
+    with pytest.raises(LimitViolation, match="cycle wake-up delay 0.198 s exceeds the limit 0.1 s"):
+        _simulate(line, robot_options={"fault": "stall@100:0.2"})
+    loop = _simulate(line, robot_options={"fault": "stall@100:0.2"}, max_late=1.0)
+    slots = loop.result.log.slot[:loop.result.cycles]
+    assert loop.result.status == "completed" and np.diff(slots).max() == 100   # skipped, no jump sent
+    with pytest.raises(LimitViolation, match="exceeds the limit 0 s"):
+        _simulate(line, robot_options={"fault": "stall@100:0.01"}, max_late=0.0)
+    assert _simulate(line, robot_options={"fault": "stall@100:0.001"}, max_late=0.0).result.status == "completed"
+
+
+def test_bad_rates_and_settle_timeouts_are_refused(line):
+    with pytest.raises(ValueError, match="settle_timeout"):
+        ControlLoop(line, MockRobot(line.robot, clock=VirtualClock()), VirtualClock(), settle_timeout=-1.0)
+    for rate in (0, -10, "abc", math.nan, math.inf, True):
+        with pytest.raises(RobotError, match="rate_hz must be a positive number"):
+            MockRobot(line.robot, rate_hz=rate)
+    with pytest.raises(MotionError, match="more than one run can take"):
+        ControlLoop(line, MockRobot(line.robot, clock=VirtualClock(), rate_hz=1e9), VirtualClock())
+
+
+# -------------------------------------------------------------------------------------- CLI
+@pytest.mark.parametrize("program", sorted(p.name for p in PROGRAMS.glob("*.toml")))
+def test_every_example_plans_and_simulates(program, tmp_path, capsys):
+    path = str(PROGRAMS / program)
+    assert main(["plan", path, "--out", str(tmp_path / "p.csv")]) == 0
+    assert capsys.readouterr().out.startswith(f"preflight: {path}")
+    assert main(["simulate", path, "--log", str(tmp_path / "r.npz")]) == 0
+    assert capsys.readouterr().out.startswith("run: completed")
+    run = RunLog.load(tmp_path / "r.npz")
+    assert run.meta["status"] == "completed" and run.meta["settled"] is True
+    assert np.loadtxt(tmp_path / "p.csv", delimiter=",", skiprows=1).shape[1] == 7
+
+
+def test_parse_options_edge_cases():
+    assert parse_options(["a=b=c", " gain = 300 ", "key-name=1", "flag=true", "off=no", "n=1e3", "s=",
+                          "pose=0.4,0,0.3,0,3.14,0", "x=-0"]) == {
+        "a": "b=c", "gain": 300, "key_name": 1, "flag": True, "off": False, "n": 1000.0, "s": "",
+        "pose": "0.4,0,0.3,0,3.14,0", "x": 0}
+    assert parse_options(["g=1", "g=2"]) == {"g": 2}                 # the last one wins
+    for bad in ("=5", "novalue", " =1", ""):
+        with pytest.raises(MotionError, match="--option wants key=value"):
+            parse_options([bad])
+
+
+@pytest.mark.parametrize("option,words", [
+    ("gain=0", "gain must be a positive number, got 0"),            # once silently the default
+    ("lookahead_time=0", "lookahead_time must be a positive number of seconds, got 0"),
+    ("lookahead_time=abc", "got 'abc'"),                              # once a ValueError traceback
+    ("rate_hz=0", "rate_hz must be a positive number"),
+    ("rate_hz=-10", "got -10"),
+    ("rate_hz=nan", "got nan"),
+    ("rate_hz=1e9", "more than one run can take"),                   # once a MemoryError
+    ("clock=virtual", "simulate always runs on a virtual clock"),    # once a TypeError
+    ("pose=1,2", "pose must be 6 finite numbers"),
+    ("fault=stall@-1", "cycle must be a non-negative integer"),
+    ("fault=freeze@1,stall@1", "two faults at cycle 1"),
+    ("Gain=300", "unknown option(s) Gain"),
+])
+def test_simulate_option_values_fail_in_one_line(option, words, tmp_path, capsys):
+    log = tmp_path / "r.npz"
+    assert main(["simulate", str(PROGRAMS / "pick_and_place.toml"), "--log", str(log), "--option", option]) == 1
+    assert words in _one_error(capsys) and not log.exists()
+    assert capsys.readouterr().out == ""
+
+
+def test_driver_option_values_fail_in_one_line(tmp_path, capsys):
+    prog = str(PROGRAMS / "mycobot_square.toml")
+    for option, words in (("speed=abc", "speed must be an integer, got 'abc'"),
+                          ("speed=50.7", "speed must be an integer, got 50.7"),
+                          ("timeout=inf", "timeout must be a finite number > 0 s"),
+                          ("baudrate=x", "baudrate must be an integer"),
+                          ("query_retries=z", "query_retries must be an integer")):
+        assert main(["play", prog, "--robot", "mycobot", "--port", "/dev/null", "--option", option]) == 1
+        assert words in _one_error(capsys)
+    assert main(["play", prog, "--robot", "mock", "--option", "clock=virtual"]) == 1
+    assert "clock must be a clock object" in _one_error(capsys)

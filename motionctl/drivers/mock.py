@@ -64,6 +64,17 @@ def _pose_tuple(pose, what="pose"):
     return p
 
 
+def _positive(value, what, unit=""):
+    """``value`` as a finite float > 0, or a RobotError naming the option."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if isinstance(value, bool) or not (math.isfinite(v) and v > 0.0):
+        raise RobotError(f"mock: {what} must be a positive number{' of ' + unit if unit else ''}, got {value!r}")
+    return v
+
+
 def parse_faults(spec) -> dict:
     """Parse ``"kind@N[:arg],..."`` into ``{cycle: (kind, arg)}``.
 
@@ -166,11 +177,14 @@ class MockRobot(Robot):
             raise RobotError(f"mock: unknown option(s) {', '.join(unknown)}; known: {', '.join(_OPTIONS)}")
         self.config = config
         servo = getattr(config, "servo", {}) or {}
-        self.rate_hz = float(options.get("rate_hz") or config.rate_hz)
+        # an option given as 0 is refused, not replaced by the default (`or` would)
+        rate = options.get("rate_hz")
+        self.rate_hz = float(config.rate_hz) if rate is None else _positive(rate, "rate_hz", "Hz")
         self.lookahead_time = self.gain = None
+        la, g = options.get("lookahead_time"), options.get("gain")
         self.set_servo_parameters(
-            lookahead_time=options.get("lookahead_time") or servo.get("lookahead_time", 0.1),
-            gain=options.get("gain") or servo.get("gain", 300.0))
+            lookahead_time=servo.get("lookahead_time", 0.1) if la is None else la,
+            gain=servo.get("gain", 300.0) if g is None else g)
         self.faults = parse_faults(options.get("fault"))
         self._fired = set()
         guide = options.get("guide")
@@ -189,6 +203,9 @@ class MockRobot(Robot):
             self.clock = RealClock()
         else:
             self.clock = options["clock"]
+            if not all(callable(getattr(self.clock, m, None)) for m in ("now", "wait_until", "sleep")):
+                raise RobotError(f"mock: clock must be a clock object (RealClock, VirtualClock), "
+                                 f"got {self.clock!r}")
         self._set_rest(pose[:3], quat_of_rotvec(*pose[3:]))
         self._t_last = self.clock.now()
         self.connected = False
@@ -209,12 +226,8 @@ class MockRobot(Robot):
 
         The control loop calls this with a program's per-trajectory overrides.
         """
-        la = self.lookahead_time if lookahead_time is None else float(lookahead_time)
-        g = self.gain if gain is None else float(gain)
-        if not (math.isfinite(la) and la > 0.0):
-            raise RobotError(f"mock: lookahead_time must be a positive number of seconds, got {lookahead_time!r}")
-        if not (math.isfinite(g) and g > 0.0):
-            raise RobotError(f"mock: gain must be a positive number, got {gain!r}")
+        la = self.lookahead_time if lookahead_time is None else _positive(lookahead_time, "lookahead_time", "seconds")
+        g = self.gain if gain is None else _positive(gain, "gain")
         self.lookahead_time, self.gain = la, g
         self._dt_cached = None
 

@@ -25,6 +25,7 @@ Behaviour
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -71,19 +72,21 @@ class MyCobotRobot(Robot):
         self.port = port
         ser = dict(getattr(config, "serial", {}) or {})
         servo = dict(getattr(config, "servo", {}) or {})
-        self.timeout = float(timeout if timeout is not None else ser.get("timeout", 0.5))
-        self.baudrate = int(baudrate if baudrate is not None else ser.get("baudrate", 115200))
-        self.speed = int(speed if speed is not None else servo.get("speed", 50))
-        self.mode = int(mode if mode is not None else servo.get("mode", 1))
+        self.timeout = _number(timeout if timeout is not None else ser.get("timeout", 0.5), "timeout", float)
+        self.baudrate = _number(baudrate if baudrate is not None else ser.get("baudrate", 115200), "baudrate", int)
+        self.speed = _number(speed if speed is not None else servo.get("speed", 50), "speed", int)
+        self.mode = _number(mode if mode is not None else servo.get("mode", 1), "mode", int)
         if not 1 <= self.speed <= 100:
             raise RobotError(f"mycobot speed must be 1..100, got {self.speed}")
         if self.mode not in (0, 1):
             raise RobotError(f"mycobot mode must be 0 (joint path) or 1 (linear), got {self.mode}")
-        if not self.timeout > 0:
-            raise RobotError(f"mycobot timeout must be > 0 s, got {self.timeout}")
+        if not 0 < self.timeout < math.inf:    # every wait is bounded
+            raise RobotError(f"mycobot timeout must be a finite number > 0 s, got {self.timeout}")
+        if not self.baudrate > 0:
+            raise RobotError(f"mycobot baudrate must be > 0, got {self.baudrate}")
         self.rate_hz = float(config.rate_hz)
         self.power_on_at_connect = bool(power_on)
-        self.query_retries = max(0, int(query_retries))
+        self.query_retries = max(0, _number(query_retries, "query_retries", int))
         self.limits = limits
         self._transport = None
         self._decoder = codec.Decoder("reply")
@@ -292,6 +295,20 @@ class MyCobotRobot(Robot):
             self._command(codec.release_all_servos(), Cmd.RELEASE_ALL_SERVOS)
         else:
             self._command(codec.focus_all_servos(), Cmd.FOCUS_SERVO)
+
+
+def _number(value, name, kind):
+    """An option as an int or float, or a RobotError naming it (``--option speed=fast``)."""
+    try:
+        if isinstance(value, bool):
+            raise ValueError
+        v = kind(value)
+        if kind is int and float(value) != v:      # 50.7 is no speed byte: do not truncate
+            raise ValueError
+    except (TypeError, ValueError, OverflowError):
+        raise RobotError(f"mycobot {name} must be {'an integer' if kind is int else 'a number'}, "
+                         f"got {value!r}") from None
+    return v
 
 
 def _angle(a_deg, b_deg):
