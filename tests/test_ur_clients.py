@@ -7,8 +7,8 @@ kinematics, safety checks, teach mode, queries that the simulator acknowledges w
 modelling), several clients at once, reconnecting, and ``python -m sim ur`` itself.
 
 One simulator for the module on 127.0.0.51 (its clients created once: each ``disconnect`` of a
-ur_rtde client sleeps 0.5 s); the command-line simulator runs on 127.0.0.52. Every wait is
-bounded.
+ur_rtde client sleeps 0.5 s); a CB3 one on 127.0.0.53 and the command-line simulator on
+127.0.0.52 for one test each. Every wait is bounded.
 """
 
 from __future__ import annotations
@@ -542,6 +542,38 @@ def test_reconnect_after_disconnect(sim, rx, clients):
     ts = rx.getTimestamp()
     assert wait_until(lambda: rx.getTimestamp() > ts, 1.0)
     assert same_pose(KIN.forward(rx.getActualQ()), rx.getActualTCPPose())
+
+
+# --------------------------------------------------------------------------- a CB3 controller
+
+def test_cb3_controller_serves_the_clients():
+    """PolyScope 3.15 (a UR5 CB3): 125 Hz, the receive recipe grows payload_inertia (3.15+)."""
+    host = "127.0.0.53"
+    kin = URKinematics.from_config(load_robot("ur5"))
+    with URSimulator(host, model="ur5") as cb3:
+        r = rtde_receive.RTDEReceiveInterface(host)       # the default recipe for 3.15
+        c = rtde_control.RTDEControlInterface(host)
+        try:
+            ts = r.getTimestamp()
+            assert wait_until(lambda: r.getTimestamp() > ts, 1.0)
+            assert abs(r.getTimestamp() / 0.008 - round(r.getTimestamp() / 0.008)) < 1e-6
+            assert len(r.getPayloadInertia()) == 6
+            assert same_pose(kin.forward(r.getActualQ()), r.getActualTCPPose())
+            q = r.getActualQ()
+            assert c.moveJ([q[0] + 0.05] + list(q[1:]), 1.0, 2.0)
+            assert np.allclose(r.getActualQ()[0], q[0] + 0.05, atol=1e-9)
+            db = dashboard_client.DashboardClient(host)
+            db.connect()
+            try:
+                assert db.polyscopeVersion() == "3.15.7.106331"
+                with pytest.raises(RuntimeError, match="not supported"):
+                    db.getSerialNumber()                  # the client refuses below 5.6
+            finally:
+                db.disconnect()
+        finally:
+            c.disconnect()
+            r.disconnect()
+        assert not any("internal error" in t for t in cb3.event_texts())
 
 
 # --------------------------------------------------------------------------- python -m sim ur

@@ -76,14 +76,15 @@ _OUTPUTS = {
     "input_bit_registers32_to_63": "UINT32", "script_control_line": "UINT32",
     "payload": "DOUBLE", "payload_cog": "VECTOR3D",
 }
-# name -> (type, minimum 5.x version) for variables newer than the oldest e-Series software
+# name -> (type, minimum versions) for variables newer than the oldest software: one minimum
+# per line (5.x e-Series, 3.x CB3); a line not listed never has the variable
 _OUTPUTS_SINCE = {
-    "ft_raw_wrench": ("VECTOR6D", (5, 9, 0)),
-    "payload_inertia": ("VECTOR6D", (5, 11, 0)),
-    "joint_position_deviation_ratio": ("DOUBLE", (5, 15, 0)),
-    "collision_detection_ratio": ("DOUBLE", (5, 15, 0)),
-    "time_scale_source": ("UINT32", (5, 17, 0)),
-    "actual_current_as_torque": ("VECTOR6D", (5, 23, 0)),
+    "ft_raw_wrench": ("VECTOR6D", [(5, 9, 0)]),
+    "payload_inertia": ("VECTOR6D", [(5, 11, 0), (3, 15, 0)]),
+    "joint_position_deviation_ratio": ("DOUBLE", [(5, 15, 0)]),
+    "collision_detection_ratio": ("DOUBLE", [(5, 15, 0)]),
+    "time_scale_source": ("UINT32", [(5, 17, 0)]),
+    "actual_current_as_torque": ("VECTOR6D", [(5, 23, 0)]),
 }
 _INPUTS = {
     "speed_slider_mask": "UINT32", "speed_slider_fraction": "DOUBLE",
@@ -116,7 +117,7 @@ def output_type(name, version=(5, 11, 1, 0)):
         return t
     since = _OUTPUTS_SINCE.get(name)
     if since is not None:
-        return since[0] if _version_at_least(version, *since[1]) else None
+        return since[0] if any(_version_at_least(version, *v) for v in since[1]) else None
     for prefix, t in (("output_int_register_", "INT32"), ("output_double_register_", "DOUBLE"),
                       ("input_int_register_", "INT32"), ("input_double_register_", "DOUBLE")):
         if _register(name, prefix) is not None:
