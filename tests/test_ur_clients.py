@@ -496,26 +496,48 @@ def _unlock(db):
 
 # --------------------------------------------------------------------------- several clients
 
+def snapshot(r, *getters):
+    """``(timestamp, values)`` read from one state packet of ``r``, or None (a new packet came
+    in between: each getter reads the latest)."""
+    ts = r.getTimestamp()
+    vals = [g() for g in getters]
+    return (ts, vals) if r.getTimestamp() == ts else None
+
+
 def test_control_and_two_receivers_see_one_arm(sim, rx, ctrl):
     r2 = rtde_receive.RTDEReceiveInterface(HOST, 250.0, ["timestamp", "actual_q", "runtime_state"])
     try:
         q0 = rx.getActualQ()
         q1 = [q0[0] + 0.12] + list(q0[1:])
-        assert ctrl.moveJ(q1, 0.6, 2.0, True)
+        assert ctrl.moveJ(q1, 0.6, 2.0, True)             # a base rotation, asynchronous
         a, b = {}, {}
         end = time.monotonic() + 3.0
         while time.monotonic() < end:
-            b[r2.getTimestamp()] = tuple(r2.getActualQ())
-            a[rx.getTimestamp()] = tuple(rx.getActualQ())
+            sb = snapshot(r2, r2.getActualQ)
+            sa = snapshot(rx, rx.getActualQ, rx.getActualQd, rx.getActualTCPPose, rx.getActualTCPSpeed)
+            if sb:
+                b[sb[0]] = tuple(sb[1][0])
+            if sa:
+                a[sa[0]] = sa[1]
             if not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning() and len(a) > 20:
                 break
             time.sleep(0.0005)
         common = sorted(set(a) & set(b))
-        moving = [t for t in common if 0.01 < abs(a[t][0] - q0[0]) < 0.11]
+        moving = [t for t in common if 0.01 < abs(a[t][0][0] - q0[0]) < 0.11]
         assert moving, (len(a), len(b), len(common))      # both saw the same instants mid-move
-        assert all(a[t] == b[t] for t in common)          # ... with the same joints
+        assert all(tuple(a[t][0]) == b[t] for t in common)   # ... with the same joints
         stamps = np.array(sorted(b)) / 0.004              # 250 Hz
         assert np.allclose(stamps, np.round(stamps), atol=1e-6)
+        # one packet's getters agree: turning the base at w, the TCP moves at w z x p and
+        # turns at w about z (finite differences over one 2 ms tick: within w dt / 2)
+        fast = [v for v in a.values() if abs(v[1][0]) > 0.2]
+        assert fast
+        for q, qd, pose, speed in fast:
+            w = qd[0]
+            assert np.allclose(qd[1:], 0.0) and abs(w) <= 0.6 + 1e-9
+            want = [-w * pose[1], w * pose[0], 0.0, 0.0, 0.0, w]
+            assert np.allclose(speed, want, atol=2e-3 * abs(w)), (speed, want)
+            assert same_pose(KIN.forward(q), pose)
         assert wait_until(lambda: np.allclose(r2.getActualQ(), q1, atol=1e-9), 3.0)
         assert r2.getRuntimeState() == rx.getRuntimeState() == 2
     finally:
