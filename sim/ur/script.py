@@ -17,6 +17,14 @@ The register offset (0, or 24 for the upper range) is injected by the client int
 text right after ``global reg_offset_int = # int register offset``; :func:`parse_program` reads
 it back from the uploaded text, so a simulated program serves exactly the registers the client
 chose. ``moveL(path)`` injects its moves after ``# inject move path``; those are parsed too.
+
+Commands in :data:`NOT_SIMULATED` are acknowledged (done / ready as the real script signals)
+without effect and reported once in the controller's events. Two things the real script does
+that callers may not expect, kept as they are: ``get_forward_kin(q, tcp)`` reads the TCP from
+``input_double_register_6..11`` whatever the client sent (``getForwardKinematics(q)`` with no
+TCP uses what an earlier call left there), and real-time queries (joint history, torques, step
+time, flange pose) are answered in the next state packet, after the client has already read
+the registers (its first answer is the previous one).
 """
 
 from __future__ import annotations

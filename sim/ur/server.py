@@ -18,6 +18,18 @@ In tests, use :class:`URSimulator` (a handle here, the controller in a child pro
         ...
         sim.servo_targets()                         # every servoL/servoJ target, arrival time
 
+Modelled besides motion: the RTDE I/O inputs (``RTDEIOInterface``: standard / configurable /
+tool digital outputs in ``actual_digital_output_bits``, analog outputs as 0-10 V or 4-20 mA, the
+speed slider as ``target_speed_fraction``, which time-scales moves), the TCP offset
+(``setTcp``: poses, IK and moves are the TCP's), payload reports, dashboard programs (load /
+play / pause / stop), straight-line custom scripts (:class:`sim.ur.script.OtherProgram`).
+Not modelled, yet answered so every client call returns (see
+:data:`sim.ur.script.NOT_SIMULATED`): force mode and F/T sensing, contact detection (never a
+contact), jogging, servoC, direct torque and the dynamics queries (mass matrix, Jacobian, ...),
+blends in paths (each waypoint is reached), gravity, joint torques (always zero: nothing
+pushes), digital / analog inputs (constant 0), safety limits beyond the workspace box, the
+reach and +-2 pi joints.
+
 Threads: one I/O thread (a selector over all sockets: accepts, RTDE setup and input, dashboard,
 script upload) and one control thread (every tick: watchdog, the control script, the arm, the
 output streams). Both share the controller state under one lock; sockets are non-blocking, a
