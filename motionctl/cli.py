@@ -202,10 +202,12 @@ def cmd_teach(args) -> int:
 
 
 def cmd_inspect(args) -> int:
+    import zipfile
+
     from .log import RunLog
     try:
         log = RunLog.load(args.log_file)
-    except (OSError, KeyError, ValueError) as e:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:   # EOF: an empty file
         raise MotionError(f"{args.log_file}: not a motionctl run log ({e})") from None
     meta = log.meta
     if not args.quiet:

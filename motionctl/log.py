@@ -96,7 +96,10 @@ class RunLog:
         """Read a log written by :meth:`save_npz`."""
         with np.load(path) as z:
             n = len(z["t"])
-            log = cls(n, float(z["period"]))
+            period = float(z["period"])
+            if not (np.isfinite(period) and period > 0):
+                raise ValueError(f"period {period!r} s is not a positive number")
+            log = cls(n, period)
             for k in ("slot", "t", "wall", "late", "compute", "busy", "cmd", "act"):
                 getattr(log, k)[:] = z[k]
             log.n = n

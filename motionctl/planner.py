@@ -167,7 +167,11 @@ def _interpolate(program, tau, P, R, insert, name):
     k = program.degree
     src = np.arange(len(tau), dtype=float)
     for _ in range(MAX_INSERT_ROUNDS + 1):
-        spline = FrameSpline.interpolate(tau, P, R, k)
+        try:
+            spline = FrameSpline.interpolate(tau, P, R, k)
+        except (np.linalg.LinAlgError, ValueError) as e:   # key times beyond what doubles resolve
+            raise PlanningError(f"{name}: cannot interpolate key poses at times {tau[0]:.6g} .. "
+                                f"{tau[-1]:.6g} s ({e}); are the limits or times sensible?") from None
         dmax, dmin = _span_quality(spline, tau)
         bad = (dmax > MAX_DEFECT) | (dmin < MIN_DET)
         if not bad.any():

@@ -207,6 +207,21 @@ def _parse_waypoint(table, i, path):
     return Waypoint(**kw)
 
 
+def _check_waypoint(w: Waypoint, i, path):
+    """A Waypoint built in code (``from_poses``, teach) gets a file's checks: one pose form,
+    finite numbers, so a NaN from an arm is named, not passed on."""
+    entry = f"waypoints[{i}]"
+    keys = [k for k, _ in w.items() if k != "time"]
+    if not any(set(need) == set(keys) for need in _FORMS.values()):
+        raise _err("needs exactly one pose form: pose, or position + quaternion, or position + "
+                   f"x_axis, y_axis, z_axis; got {', '.join(keys) or 'none'}", path, entry)
+    for k in keys:
+        v = getattr(w, k)
+        _vector(v.tolist() if isinstance(v, np.ndarray) else v, _VECTOR_LEN[k], path, f"{entry}.{k}")
+    if w.time is not None:
+        _finite(w.time, path, f"{entry}.time")
+
+
 def _waypoint_frame(w: Waypoint, i, length, angle, path):
     """SI position (3,) and rotation (3, 3) of one waypoint; raises ProgramError."""
     entry = f"waypoints[{i}]"
@@ -315,6 +330,7 @@ class Program:
         for i, w in enumerate(wps):
             if not isinstance(w, Waypoint):
                 raise _err(f"expected a Waypoint, got {w!r}", path, f"waypoints[{i}]")
+            _check_waypoint(w, i, path)
         if len(wps) < 2:
             raise _err(f"a program needs at least 2 waypoints, got {len(wps)}", path, "waypoints")
         if self.mode == "approximate" and len(wps) < self.degree + 2:

@@ -238,7 +238,7 @@ from motionctl.errors import MotionError, PlanningError, ProgramError, RobotErro
 from motionctl.log import RunLog  # noqa: E402
 from motionctl.loop import MAX_SLOTS, ControlLoop  # noqa: E402
 from motionctl.planner import plan, plan_file  # noqa: E402
-from motionctl.program import Program, load_program  # noqa: E402
+from motionctl.program import Program, Waypoint, load_program  # noqa: E402
 from motionctl.safety import LimitViolation  # noqa: E402
 
 PROGRAMS = configs_dir() / "programs"
@@ -617,3 +617,49 @@ def test_driver_option_values_fail_in_one_line(tmp_path, capsys):
         assert words in _one_error(capsys)
     assert main(["play", prog, "--robot", "mock", "--option", "clock=virtual"]) == 1
     assert "clock must be a clock object" in _one_error(capsys)
+
+
+def test_waypoints_built_in_code_are_validated_like_a_files():
+    # Program.from_poses / Waypoint(...) (what teach writes): a NaN from the arm is named
+    cases = [
+        (lambda: Program.from_poses("ur5e", [A, [np.nan, 0, 0, 0, 0, 0]]), r"waypoints\[1\]\.pose: element 0"),
+        (lambda: Program.from_poses("ur5e", [A, [0.4, 0, 0.3, np.nan, 0, 0]]), r"waypoints\[1\]\.pose: element 3"),
+        (lambda: Program.from_poses("ur5e", [A, B], times=[0.0, np.nan]), r"waypoints\[1\]\.time: .*finite"),
+        (lambda: Program("ur5e", [Waypoint(), Waypoint(pose=A)]), r"waypoints\[0\]: needs exactly one pose form"),
+        (lambda: Program("ur5e", [Waypoint(pose=A, position=(1, 2, 3)), Waypoint(pose=B)]), "got pose, position"),
+        (lambda: Program("ur5e", [Waypoint(pose=("a",) * 6), Waypoint(pose=B)]), "element 0 must be a finite"),
+        (lambda: Program("ur5e", [Waypoint(pose=(1, 2, 3)), Waypoint(pose=B)]), "expected 6 numbers, got 3"),
+    ]
+    for make, words in cases:
+        with pytest.raises(ProgramError, match=words):
+            make()
+    prog = Program("ur5e", [Waypoint(pose=np.array(A)), Waypoint(pose=B)])
+    assert np.allclose(prog.positions, [A[:3], B[:3]])
+
+
+def test_absurd_robot_limits_are_a_planning_error(tmp_path):
+    (tmp_path / "r.toml").write_text((configs_dir() / "robots" / "ur5e.toml").read_text()
+                                     .replace("max_step = 0.004 ", "max_step = 1e-200"))
+    f = _file(tmp_path, 'robot = "r.toml"\nunits = { length = "m", angle = "rad" }\n' + _wps([A, B]))
+    with pytest.raises(PlanningError, match=r"cannot interpolate key poses at times 0 .. 8e\+196 s"):
+        plan_file(f)                                  # once numpy's LinAlgError
+
+
+def test_inspect_refuses_broken_logs_in_one_line(tmp_path, capsys):
+    good = tmp_path / "good.npz"
+    traj = plan(Program.from_poses("ur5e", [A, B]))
+    loop = _simulate(traj, log_path=good)
+    assert loop.result.status == "completed"
+    data = good.read_bytes()
+    z = dict(np.load(good))
+    z["period"] = np.array(0.0)
+    np.savez(tmp_path / "zero_period.npz", **z)
+    (tmp_path / "empty.npz").write_bytes(b"")
+    (tmp_path / "torn.npz").write_bytes(data[:len(data) // 3])
+    (tmp_path / "text.npz").write_text("hello\n")
+    for name, words in (("empty.npz", "No data left"), ("torn.npz", "not a zip file"),
+                        ("zero_period.npz", "period 0.0 s is not a positive number"), ("text.npz", "")):
+        assert main(["inspect", str(tmp_path / name)]) == 1           # once EOFError / ZeroDivisionError
+        line = _one_error(capsys)
+        assert f"{name}: not a motionctl run log" in line and words in line
+    assert main(["inspect", str(good)]) == 0 and capsys.readouterr().out.startswith("run: completed")
