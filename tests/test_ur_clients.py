@@ -17,6 +17,7 @@ import math
 import re
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -432,6 +433,15 @@ def test_unmodelled_commands_answer_cleanly(sim, rx, ctrl):
     """Commands the simulator does not model: the client's call returns and nothing breaks."""
     assert ctrl.zeroFtSensor() and ctrl.forceModeSetDamping(0.05) and ctrl.setGravity([0, 0, 9.82])
     assert ctrl.forceModeSetGainScaling(0.5)
+    assert ctrl.forceMode([0.0] * 6, [0, 0, 1, 0, 0, 0], [0, 0, -5, 0, 0, 0], 2, [0.1] * 6)
+    assert ctrl.forceModeStop()
+    assert ctrl.jogStart([0.01, 0, 0, 0, 0, 0]) and ctrl.jogStop()
+    assert ctrl.moveUntilContact([0, 0, -0.01, 0, 0, 0])  # no contact is ever sensed: returns
+    assert rt_query(lambda: ctrl.toolContact([0, 0, 1, 0, 0, 0]), lambda v: v == 0) == 0   # real-time
+    assert ctrl.startContactDetection([0, 0, 1, 0, 0, 0]) and not ctrl.readContactDetection()
+    assert not ctrl.stopContactDetection()
+    assert ctrl.setTargetPayload(2.0, [0.0, 0.0, 0.1], [0.01] * 6)
+    assert wait_until(lambda: rx.getPayload() == 2.0) and rx.getPayloadInertia() == [0.01] * 6
     assert len(ctrl.getTargetJointAccelerations()) == 6    # real-time (69): repeats every tick
     time.sleep(0.05)                                      # a real-time command repeats every tick
     assert ctrl.isProgramRunning() and ctrl.isSteady()
@@ -564,6 +574,25 @@ def test_reconnect_after_disconnect(sim, rx, clients):
     ts = rx.getTimestamp()
     assert wait_until(lambda: rx.getTimestamp() > ts, 1.0)
     assert same_pose(KIN.forward(rx.getActualQ()), rx.getActualTCPPose())
+
+
+def test_garbage_on_every_port_leaves_the_simulator_serving(sim, rx):
+    for port, junk in ((30004, b"\x00\x01Zgarbage"),            # a message shorter than its header
+                       (30004, struct.pack(">HB", 5, ord("U")) + b"\x09\x00"),  # data, no recipe
+                       (29999, b"\xff\xfe\x00 binary \x01\n"),
+                       (30003, b"def broken(:\n  movej(\nend\n")):
+        with socket.create_connection((HOST, port), timeout=2.0) as s:
+            s.sendall(junk)
+            time.sleep(0.05)
+    ts = rx.getTimestamp()
+    assert wait_until(lambda: rx.getTimestamp() > ts, 1.0) and rx.isConnected()
+    assert not any("internal error" in t for t in sim.event_texts())
+    db = dashboard_client.DashboardClient(HOST)
+    db.connect()
+    try:
+        assert db.robotmode() == "Robotmode: RUNNING"
+    finally:
+        db.disconnect()
 
 
 # --------------------------------------------------------------------------- a CB3 controller
