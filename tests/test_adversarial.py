@@ -663,3 +663,18 @@ def test_inspect_refuses_broken_logs_in_one_line(tmp_path, capsys):
         line = _one_error(capsys)
         assert f"{name}: not a motionctl run log" in line and words in line
     assert main(["inspect", str(good)]) == 0 and capsys.readouterr().out.startswith("run: completed")
+
+
+def test_near_half_turn_neighbours_take_the_shorter_way(tmp_path):
+    # key orientations 180 deg +- 0.06 deg apart: the geodesic (so the planned path) turns the
+    # shorter way, deterministically; a hair's difference decides whether the wrist turns back
+    # (net 0) or on through a full turn (net 2 pi)
+    e = 1e-3
+    for last, net in ((0.0, 0.0), (-2 * e, 2 * math.pi - 2 * e)):
+        poses = [(0.4, -0.1, 0.3, 0, 0, 0), (0.4, 0.0, 0.3, 0, 0, math.pi - e), (0.4, 0.1, 0.3, 0, 0, last)]
+        traj = plan(Program.from_poses("ur5e", poses))
+        _, R = traj.sample_many(np.linspace(0.0, traj.duration, 4001))
+        rel = so3.matrix_to_rotvec(np.swapaxes(R[:-1], 1, 2) @ R[1:])
+        assert abs(rel[:, 2].sum() - net) < 1e-6                   # body turn about z, signed
+        assert np.abs(rel[:, :2]).sum() < 1e-9                      # and about z only
+        assert np.abs(rel[:, 2]).sum() == pytest.approx(2 * math.pi - 2 * e, abs=1e-3)   # no detour
