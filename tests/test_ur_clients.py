@@ -343,6 +343,25 @@ def test_speedJ_then_stopJ(sim, rx, ctrl):
     assert ctrl.moveJ([q[0], q[1], q[2], q[3], q[4], 0.0], 1.0, 2.0)
 
 
+def test_speed_slider_slows_moves(sim, rx, ctrl):
+    io = rtde_io.RTDEIOInterface(HOST)
+    q0 = rx.getActualQ()
+    try:
+        assert io.setSpeedSlider(0.5)
+        assert wait_until(lambda: rx.getTargetSpeedFraction() == 0.5)
+        assert ctrl.moveJ([q0[0] + 0.15] + list(q0[1:]), 0.5, 5.0, True)
+        speeds = []
+        assert wait_until(lambda: speeds.append(rx.getActualQd()[0]) or
+                          not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning(), 5.0)
+        # cruising at half the commanded 0.5 rad/s (the slider scales the trajectory's time)
+        assert max(speeds) == pytest.approx(0.25, abs=1e-9), max(speeds)
+        assert np.allclose(rx.getActualQ()[0], q0[0] + 0.15, atol=1e-9)
+    finally:
+        io.setSpeedSlider(1.0)
+        io.disconnect()
+    assert ctrl.moveJ(q0, 1.0, 5.0)
+
+
 def test_joint_positions_history_and_real_time_queries(sim, rx, ctrl):
     q = rx.getActualQ()
     hist = rt_query(lambda: ctrl.getActualJointPositionsHistory(0), lambda v: np.allclose(v, q, atol=1e-12))
