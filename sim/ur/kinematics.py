@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from motionctl.so3 import quat_of_rotvec, rotvec_of_quat
+from motionctl.so3 import rotvec_of_quat
 
 __all__ = ["URKinematics", "rotvec_to_matrix", "matrix_to_rotvec", "quat_to_matrix",
            "matrix_to_quat", "pose_to_transform", "transform_to_pose", "pose_trans", "IKError"]

@@ -411,7 +411,7 @@ class ControlScript:
         arm = ctl.arm
         if cmd == 24 or cmd == 11:                       # servoL / servoJ
             target = self._vec(ctl, 0)
-            t, la, g = self._d(ctl, 8), self._d(ctl, 9), self._d(ctl, 10)
+            la, g = self._d(ctl, 9), self._d(ctl, 10)          # d8 (time): the tick is the period
             try:
                 if cmd == 24:
                     arm.servo_l(target, la, g)
