@@ -194,7 +194,7 @@ def cmd_teach(args) -> int:
         options["port"] = _value(args.port)
     if args.rate is not None and not args.demo:
         raise MotionError("--rate goes with --demo (the recording rate of a demonstration)")
-    demo_rate = (args.rate or 10.0) if args.demo else None
+    demo_rate = (10.0 if args.rate is None else args.rate) if args.demo else None   # 0 is refused, not 10
     output = (lambda *a, **k: None) if args.quiet else print
     with open_driver(args.robot, config, **options) as robot:
         teach(robot, args.out, config_name, every=args.every, demo_rate=demo_rate, output=output)
@@ -222,6 +222,17 @@ def cmd_inspect(args) -> int:
 
 
 # -- parser -------------------------------------------------------------------------------------
+def _priority(text):
+    """``--realtime-priority``: an integer 1-99 (a usage error otherwise, before any work)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 99:
+        raise argparse.ArgumentTypeError(f"must be an integer 1-99 (SCHED_FIFO priority), got {text!r}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="motionctl",
@@ -287,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     logging(sp)
     sp.add_argument("--move-to-start", action="store_true",
                     help="move the arm to the start pose first (slowly) if it is not there")
-    sp.add_argument("--realtime-priority", type=int, metavar="N",
+    sp.add_argument("--realtime-priority", type=_priority, metavar="N",
                     help="stream at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     sp.set_defaults(func=cmd_play)
 

@@ -678,3 +678,16 @@ def test_near_half_turn_neighbours_take_the_shorter_way(tmp_path):
         assert abs(rel[:, 2].sum() - net) < 1e-6                   # body turn about z, signed
         assert np.abs(rel[:, :2]).sum() < 1e-9                      # and about z only
         assert np.abs(rel[:, 2]).sum() == pytest.approx(2 * math.pi - 2 * e, abs=1e-3)   # no detour
+
+
+def test_cli_numbers_out_of_range_are_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    prog = str(PROGRAMS / "pick_and_place.toml")
+    for prio in ("0", "100", "x"):                                    # once a ValueError traceback
+        with pytest.raises(SystemExit) as info:
+            main(["play", prog, "--robot", "mock", "--realtime-priority", prio])
+        assert info.value.code == 2
+        assert "--realtime-priority: must be an integer 1-99" in capsys.readouterr().err
+    monkeypatch.setattr("sys.stdin", __import__("io").StringIO("q\n"))
+    out = tmp_path / "demo.toml"
+    assert main(["-q", "teach", "--robot", "mock", "--out", str(out), "--demo", "--rate", "0"]) == 1
+    assert "demo_rate must be a positive number, got 0" in _one_error(capsys) and not out.exists()
