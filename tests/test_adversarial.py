@@ -691,3 +691,17 @@ def test_cli_numbers_out_of_range_are_refused_before_any_work(tmp_path, capsys, 
     out = tmp_path / "demo.toml"
     assert main(["-q", "teach", "--robot", "mock", "--out", str(out), "--demo", "--rate", "0"]) == 1
     assert "demo_rate must be a positive number, got 0" in _one_error(capsys) and not out.exists()
+
+
+def test_mycobot_emulator_refuses_nonsense_parameters(capsys):
+    from sim.mycobot import MyCobotDevice
+    from sim.mycobot.device import main as sim_main
+
+    for kw in ({"max_linear": 0.0}, {"max_angular": math.nan}, {"tick": -1.0},
+               {"coords": (0, 0, 0, math.nan, 0, 0)}, {"coords": (1, 2, 3)}):
+        with pytest.raises(ValueError, match="must be"):
+            MyCobotDevice(**kw)                        # once: an arm that never arrived
+    for argv in (["--max-linear", "0"], ["--coords", "0", "0", "0", "nan", "0", "0"], ["--reply-delay", "inf"]):
+        with pytest.raises(SystemExit) as info:
+            sim_main(argv)
+        assert info.value.code == 2 and "must be" in capsys.readouterr().err

@@ -81,6 +81,12 @@ class MyCobotDevice:
 
     def __init__(self, coords=HOME, fresh_mode=0, max_linear=MAX_LINEAR, max_angular=MAX_ANGULAR,
                  powered=True, seed=0, tick=0.002):
+        c = np.asarray(coords, dtype=float)
+        if c.shape != (6,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"coords must be 6 finite numbers (mm, deg), got {coords!r}")
+        for name, v in (("max_linear", max_linear), ("max_angular", max_angular), ("tick", tick)):
+            if not (np.isfinite(v) and v > 0):      # 0 or NaN: an arm that never arrives
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         self._lock = threading.RLock()
         self._pos = np.array(coords[:3], dtype=float)
         self._R = rpy_to_matrix(np.radians(coords[3:]))
@@ -416,8 +422,13 @@ def main(argv=None) -> int:
     p.add_argument("--mute", action="store_true", help="fault: never reply")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
-    dev = MyCobotDevice(coords=a.coords, fresh_mode=a.fresh_mode, max_linear=a.max_linear,
-                        max_angular=a.max_angular, seed=a.seed)
+    if not (np.isfinite(a.reply_delay) and a.reply_delay < 3600):
+        p.error(f"--reply-delay must be a finite number of seconds, got {a.reply_delay!r}")
+    try:
+        dev = MyCobotDevice(coords=a.coords, fresh_mode=a.fresh_mode, max_linear=a.max_linear,
+                            max_angular=a.max_angular, seed=a.seed)
+    except ValueError as e:
+        p.error(str(e))
     dev.garbage = max(0, a.garbage)
     dev.reply_delay = max(0.0, a.reply_delay)
     if a.mute:
