@@ -435,8 +435,9 @@ _MARGIN = 1e-6       # definiteness margin, relative to 1 + |tr L|
 # det(B) outside this range: B is far from unit scale (or far from a rotation). The nearest
 # rotation of s B (s > 0) is that of B, so such matrices are first brought to a rotation's
 # Frobenius norm sqrt(3): det(1e-150 R) underflows to 0 and det(1e200 R) overflows, and the
-# margins and Shepperd's pivot assume unit scale.
-_DET_LO, _DET_HI = 1e-6, 1e6
+# margins and Shepperd's pivot (the "1 +" of K + I) assume unit scale. A planned pseudo frame
+# has det >= 0.9 (planner.MIN_DET): the streaming loop never pays for this.
+_DET_LO, _DET_HI = 0.5, 2.0
 
 
 def _unit_scale(b):
