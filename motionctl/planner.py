@@ -278,20 +278,22 @@ def plan(program: Program, *, fit_limits: bool = False, insert: bool = True) -> 
         src = np.arange(n, dtype=float)
 
     check = check_limits(spline, limits, SAMPLES_PER_SPAN)
-    if user:
-        if check.violations():
-            if not fit_limits:
-                raise PlanningError(f"{name}: " + violation_message(
-                    check, lambda t: _where(t, tau, src)))
-            s = scale_factor(check)
-            timing = f"user times stretched by {s:.4g}x to fit the limits (--fit-limits)"
+    try:
+        if user:
+            if check.violations():
+                if not fit_limits:
+                    raise PlanningError(violation_message(check, lambda t: _where(t, tau, src)))
+                s = scale_factor(check)
+                timing = f"user times stretched by {s:.4g}x to fit the limits (--fit-limits)"
+            else:
+                s = 1.0
+                timing = "user times, within the limits"
         else:
-            s = 1.0
-            timing = "user times, within the limits"
-    else:
-        s = scale_factor(check)
-        timing = (f"{program.spacing} spacing, scaled to the limits (binding: "
-                  f"{check.binding.name})")
+            s = scale_factor(check)
+            timing = (f"{program.spacing} spacing, scaled to the limits (binding: "
+                      f"{check.binding.name})")
+    except PlanningError as e:   # say which file
+        raise PlanningError(f"{name}: {e}") from None
     if s != 1.0:
         spline = spline.scaled(s)
         check = _scaled_check(check, s)

@@ -224,6 +224,10 @@ def scale_factor(check: LimitCheck) -> float:
     s = check.scale
     if not s > 0:
         raise PlanningError("the motion has zero length: every key pose is the same pose")
+    if not s < math.inf:
+        raise PlanningError(f"the key poses are too close together in time: the motion's peaks overflow "
+                            f"({check.binding.label} {check.binding.peak:.3g} {check.binding.unit}); space "
+                            "the times out")
     return s * (1.0 + SCALE_MARGIN)
 
 

@@ -35,7 +35,7 @@ R1 = so3.rotvec_to_matrix(np.array([0.3, -1.2, 2.0]))
 
 
 # --------------------------------------------------------------------------------------- so3
-@pytest.mark.parametrize("scale", [1e-300, 1e-150, 1e-10, 1e-3, 1e3, 1e10, 1e150, 1e300])
+@pytest.mark.parametrize("scale", [1e-300, 1e-150, 1e-10, 1e-3, 0.05, 0.6, 1.5, 20.0, 1e3, 1e10, 1e150, 1e300])
 def test_nearest_rotation_is_scale_invariant(scale):
     # the nearest rotation of s R (s > 0) is R: det(1e-150 R) underflows to 0 and det(1e200 R)
     # overflows, which once gave "det = 0 <= 0" / "det = nan" refusals and an OverflowError
@@ -705,3 +705,14 @@ def test_mycobot_emulator_refuses_nonsense_parameters(capsys):
         with pytest.raises(SystemExit) as info:
             sim_main(argv)
         assert info.value.code == 2 and "must be" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")   # the peaks overflow: refused
+def test_user_times_far_too_close_are_a_planning_error():
+    for dt in (1e-100, 1e-300, 5e-324):
+        prog = Program.from_poses("ur5e", [A, B], times=[0.0, dt])
+        for fit in (False, True):                  # once a ValueError from scipy's knots
+            with pytest.raises(PlanningError, match="^program: "):
+                plan(prog, fit_limits=fit)
+    traj = plan(Program.from_poses("ur5e", [A, B], times=[0.0, 1e-12]), fit_limits=True)
+    assert traj.duration == pytest.approx(plan(Program.from_poses("ur5e", [A, B])).duration, rel=1e-9)
