@@ -716,3 +716,15 @@ def test_user_times_far_too_close_are_a_planning_error():
                 plan(prog, fit_limits=fit)
     traj = plan(Program.from_poses("ur5e", [A, B], times=[0.0, 1e-12]), fit_limits=True)
     assert traj.duration == pytest.approx(plan(Program.from_poses("ur5e", [A, B])).duration, rel=1e-9)
+
+
+def test_overshoot_past_a_short_approach_is_reported():
+    # a 1 cm approach, then a 20 cm move on the same line: the default clamped quintic on chord
+    # spacing swings ~13 cm past the last pose (inside the robot's box, so not refused); the
+    # report says so, and centripetal spacing or degree 3 does not overshoot
+    poses = [A, (0.4, -0.19, 0.3) + DOWN, (0.4, 0.0, 0.3) + DOWN]
+    traj = plan(Program.from_poses("ur5e", poses))
+    assert traj.report.overshoot > 0.1
+    assert f"leaves the key poses' box by {1e3 * traj.report.overshoot:.1f} mm" in str(traj.report)
+    for kw in ({"spacing": "centripetal"}, {"degree": 3}):
+        assert plan(Program.from_poses("ur5e", poses, **kw)).report.overshoot < 1e-9
