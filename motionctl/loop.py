@@ -148,6 +148,13 @@ class ControlLoop:
         (a progress bar). It runs inside the cycle: keep it cheap, no disk.
     progress_every : float, optional
         Seconds of trajectory time between progress calls (default 0.1).
+
+    Raises
+    ------
+    MotionError
+        The run would take more than :data:`MAX_SLOTS` cycles (its log is preallocated).
+    ValueError
+        A control rate, duration or settle timeout that is not a finite number in range.
     """
 
     def __init__(self, trajectory, robot, clock=None, *, log_path=None, csv_path=None,
