@@ -15,6 +15,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -35,7 +38,7 @@ from motionctl.program import Program
 from motionctl.safety import LimitViolation
 
 PI = math.pi
-UR_HOST = "127.0.0.41"
+UR_HOST = os.environ.get("MOTIONCTL_FAULT_UR_HOST", "127.0.0.41")   # the child process: .48
 HOME_Q = (0.0, -PI / 2, PI / 2, -PI / 2, -PI / 2, 0.0)
 #: Where the arm starts in the start-pose case: 30 mm and 40 mm off the start (50 mm).
 AWAY = np.array([0.03, 0.0, 0.04, 0.0, 0.0, 0.0])
@@ -435,8 +438,18 @@ def _check_record(rig, log):
     return rec
 
 
+# ur_rtde 1.6.5 can crash the process (SIGSEGV) when a connection drop races its own reconnect
+# threads: a client bug, seen about once in four full suites. These cases run in a child
+# process (test_ur_link_faults_in_a_child_process) so that a client crash cannot take the
+# suite down with it; a crash is retried once, any other failure is not.
+_CHILD_ENV = "MOTIONCTL_FAULT_CHILD"
+_ISOLATED = ("ur-connection_lost", "ur-silent")
+
+
 @pytest.mark.parametrize("rig, kind", CASES, indirect=["rig"], ids=[f"{d}-{f}" for d, f in CASES])
-def test_fault(rig, kind, tmp_path):
+def test_fault(rig, kind, tmp_path, request):
+    if request.node.callspec.id in _ISOLATED and os.environ.get(_CHILD_ENV) != "1":
+        pytest.skip("runs in a child process: see test_ur_link_faults_in_a_child_process")
     traj = _trajectory_for(kind, rig.traj)
     path = tmp_path / "run.npz"
     with rig.session(kind, traj) as (robot, clock, inject):
@@ -524,3 +537,16 @@ def test_planted_fault_is_refused_before_the_arm_moves(rig, kind, tmp_path):
         log = _check_log(path, loop, info.value)
         assert log.n == 0 and len(rig.received()) == 0
         np.testing.assert_allclose(robot.actual_pose(), before, atol=1e-9)
+
+
+@pytest.mark.parametrize("case", _ISOLATED)
+def test_ur_link_faults_in_a_child_process(case):
+    pytest.importorskip("rtde_control")
+    cmd = [sys.executable, "-m", "pytest", "-q", "-o", "addopts=", "-p", "no:cacheprovider",
+           f"{__file__}::test_fault[{case}]"]
+    env = dict(os.environ, **{_CHILD_ENV: "1", "MOTIONCTL_FAULT_UR_HOST": "127.0.0.48"})
+    for attempt in range(2):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=env)
+        if r.returncode >= 0:          # not killed by a signal (a client crash): a verdict
+            break
+    assert r.returncode == 0 and "1 passed" in r.stdout, (r.returncode, r.stdout[-3000:], r.stderr[-2000:])
