@@ -352,11 +352,8 @@ class MyCobotRig:
 def ur_sim():
     pytest.importorskip("rtde_control")
     from sim.ur.server import URSimulator
-    sim = URSimulator(UR_HOST, unlock_delay=0.1).start()
-    try:
+    with URSimulator(UR_HOST, unlock_delay=0.1) as sim:     # stopped by its handle on the way out
         yield sim
-    finally:
-        sim.stop()
 
 
 @pytest.fixture(scope="module")

@@ -88,11 +88,8 @@ def rt_query(call, check, timeout=1.0):
 
 @pytest.fixture(scope="module")
 def sim():
-    s = URSimulator(HOST, unlock_delay=UNLOCK_DELAY).start()
-    try:
+    with URSimulator(HOST, unlock_delay=UNLOCK_DELAY) as s:     # stopped by its handle on the way out
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")

@@ -31,11 +31,8 @@ HOME = (0.0, -1.5707963267948966, 1.5707963267948966, -1.5707963267948966, -1.57
 
 @pytest.fixture(scope="module")
 def sim():
-    s = URSimulator(HOST, unlock_delay=0.1).start()
-    try:
+    with URSimulator(HOST, unlock_delay=0.1) as s:     # stopped by its handle on the way out
         yield s
-    finally:
-        s.stop()
 
 
 def healthy(sim):

@@ -98,11 +98,8 @@ def test_inverse_kinematics_inverts_forward_kinematics(q):
 
 @pytest.fixture(scope="module")
 def sim():
-    s = URSimulator(HOST, unlock_delay=0.3).start()
-    try:
+    with URSimulator(HOST, unlock_delay=0.3) as s:     # stopped by its handle on the way out
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")
